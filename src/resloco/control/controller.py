@@ -1,0 +1,198 @@
+"""The nominal controller: gait scheduler + heuristic footholds + convex MPC (100 Hz) + leg control (1 kHz).
+
+Residual modules plug in through two small protocols and never reach into the controller's internals:
+:class:`ResidualDynamics` (an additive f̂_res for the MPC) and the footstep residual set by
+:meth:`Controller.set_footstep_residual` (δp in the yaw-aligned frame, δΦ per leg).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from resloco.control.mpc import ConvexMPC, MPCConfig
+from resloco.control.state import RobotState
+from resloco.control.swing import swing_reference
+from resloco.planning.footstep import FootstepConfig, plan_footholds, yaw_rotation
+from resloco.planning.gait import GaitConfig, GaitScheduler
+from resloco.robots import go1
+
+
+class ResidualDynamics(Protocol):
+    """Supplies f̂_res (N, 12), constant over the MPC horizon. ``observe`` is called at 1 kHz."""
+
+    def reset(self, mask: np.ndarray | None = None) -> None: ...
+
+    def observe(self, x: np.ndarray, u_w: np.ndarray, feet_w: np.ndarray, state: RobotState) -> None: ...
+
+    def value(self) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    mpc: MPCConfig = field(default_factory=MPCConfig)
+    gait: GaitConfig = field(default_factory=GaitConfig)
+    footstep: FootstepConfig = field(default_factory=FootstepConfig)
+    body_height: float = go1.NOMINAL_HEIGHT
+    """Trunk-origin height above the mean ground height under the feet (m)."""
+    swing_height: float = 0.08
+    """Apex of the swing foot above the higher of lift-off / touchdown (m)."""
+    kp_swing: tuple[float, float, float] = (600.0, 600.0, 600.0)
+    """Cartesian swing stiffness (N/m), trunk frame."""
+    kd_swing: tuple[float, float, float] = (15.0, 15.0, 15.0)
+    """Cartesian swing damping (N s/m)."""
+    dt: float = 0.001
+    """Leg-control period (s)."""
+    compensate_legs: bool = True
+    """Add the legs' gravity/Coriolis torques and joint damping to the commanded torques."""
+
+    @property
+    def decimation(self) -> int:
+        return int(round(self.mpc.dt / self.dt))
+
+
+class Controller:
+    """Batched over N envs. Call :meth:`step` every ``cfg.dt`` with the current state and command."""
+
+    def __init__(self, num_envs: int, cfg: ControllerConfig = ControllerConfig(),
+                 residual_dynamics: ResidualDynamics | None = None):
+        self.cfg = cfg
+        self.num_envs = N = num_envs
+        self.mass, self.inertia_b, self.com_b = go1.default_inertia()
+        self.gait = GaitScheduler(N, cfg.gait)
+        self.mpc = ConvexMPC(N, self.mass, self.inertia_b, cfg.mpc)
+        self.rd = residual_dynamics
+        self.kp = np.asarray(cfg.kp_swing)
+        self.kd = np.asarray(cfg.kd_swing)
+        self.dp_res_h = np.zeros((N, 4, 3))
+        self.dphi_res = np.zeros((N, 4))
+        self.tick = 0
+        self.u_w = np.zeros((N, 4, 3))
+        self.f_res = np.zeros((N, 12))
+        self.liftoff_w = np.zeros((N, 4, 3))
+        self.foothold_w = np.zeros((N, 4, 3))
+        self.heuristic_w = np.zeros((N, 4, 3))
+        self.ground_z = np.zeros((N, 4))
+        self.feet_w = np.zeros((N, 4, 3))
+        self.x = np.zeros((N, 12))
+        self.x_ref = np.zeros((N, 12))
+        self._initialised = np.zeros(N, dtype=bool)
+
+    # ------------------------------------------------------------------ residual interface
+    def set_footstep_residual(self, dp_h: np.ndarray | None = None, dphi: np.ndarray | None = None) -> None:
+        """δp_res (N, 4, 3) in the yaw-aligned frame, added to the heuristic footholds; δΦ_res (N, 4)
+        added to the phase once at the next MPC tick."""
+        if dp_h is not None:
+            self.dp_res_h = np.asarray(dp_h, dtype=float)
+        if dphi is not None:
+            self.dphi_res = np.asarray(dphi, dtype=float)
+
+    def reset(self, state: RobotState, mask: np.ndarray | None = None) -> None:
+        mask = np.ones(self.num_envs, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        self.gait.reset(mask)
+        self.mpc.reset(mask)
+        if self.rd is not None:
+            self.rd.reset(mask)
+        self.dp_res_h[mask] = 0.0
+        self.dphi_res[mask] = 0.0
+        feet = self._feet_world(state)
+        self.liftoff_w[mask] = feet[mask]
+        self.foothold_w[mask] = feet[mask]
+        self.heuristic_w[mask] = feet[mask]
+        self.ground_z[mask] = feet[mask, :, 2] - go1.FOOT_RADIUS
+        self._initialised |= mask
+        self.tick = 0
+
+    # ------------------------------------------------------------------ helpers
+    def _feet_world(self, state: RobotState) -> np.ndarray:
+        pb = go1.foot_position_b(state.q.reshape(-1, 4, 3))
+        return state.p_w[:, None, :] + np.einsum("nij,nlj->nli", state.R_wb, pb)
+
+    def srb_state(self, state: RobotState) -> np.ndarray:
+        """x = [p_CoM, rpy, v_CoM, ω_b] of the nominal model (its CoM, not the payload-shifted one)."""
+        com_w = np.einsum("nij,j->ni", state.R_wb, self.com_b)
+        v_com = state.v_w + np.einsum("nij,nj->ni", state.R_wb, np.cross(state.omega_b, self.com_b))
+        return np.concatenate([state.p_w + com_w, state.rpy, v_com, state.omega_b], axis=1)
+
+    def _reference(self, x0: np.ndarray, cmd: np.ndarray) -> np.ndarray:
+        H, dt = self.cfg.mpc.horizon, self.cfg.mpc.dt
+        Rz = yaw_rotation(x0[:, 5])
+        v_w = np.einsum("nij,nj->ni", Rz, np.c_[cmd[:, :2], np.zeros(len(cmd))])
+        t = (np.arange(H) + 1.0)[None, :, None] * dt
+        ref = np.zeros((x0.shape[0], H, 12))
+        ref[:, :, 0:2] = x0[:, None, 0:2] + v_w[:, None, :2] * t
+        ref[:, :, 2] = (self.ground_z.mean(axis=1) + self.cfg.body_height + self.com_b[2])[:, None]
+        ref[:, :, 5] = x0[:, None, 5] + cmd[:, None, 2] * t[..., 0]
+        ref[:, :, 6:8] = v_w[:, None, :2]
+        ref[:, :, 11] = cmd[:, None, 2]
+        return ref
+
+    # ------------------------------------------------------------------ main loop
+    def step(self, state: RobotState, cmd: np.ndarray) -> np.ndarray:
+        """One 1 kHz tick. cmd (N, 3) = [v_x, v_y, ω_z] in the yaw-aligned frame. Returns τ (N, 12)."""
+        cfg = self.cfg
+        N = self.num_envs
+        qL = state.q.reshape(N, 4, 3)
+        pb = go1.foot_position_b(qL)
+        J = go1.foot_jacobian_b(qL)
+        feet_w = state.p_w[:, None, :] + np.einsum("nij,nlj->nli", state.R_wb, pb)
+        self.feet_w = feet_w
+        x = self.srb_state(state)
+        self.x = x
+        if self.rd is not None:
+            self.rd.observe(x, self.u_w * self.gait.stance[..., None], feet_w, state)
+        mpc_tick = self.tick % cfg.decimation == 0
+        if mpc_tick:
+            self._plan_and_solve(state, x, feet_w, cmd)
+        switched = self.gait.step(cfg.dt, self.dphi_res if mpc_tick else None)
+        if switched.any():
+            lift = switched & ~self.gait.stance
+            land = switched & self.gait.stance
+            self.liftoff_w[lift] = feet_w[lift]
+            self.ground_z[land] = feet_w[land][:, 2] - go1.FOOT_RADIUS
+        tau = self._leg_torques(state, qL, pb, J)
+        self.tick += 1
+        return tau
+
+    def _plan_and_solve(self, state: RobotState, x: np.ndarray, feet_w: np.ndarray, cmd: np.ndarray):
+        cfg, gait = self.cfg, self.gait
+        H = cfg.mpc.horizon
+        # time to each leg's next touchdown: the rest of its swing, or the rest of stance + a swing
+        t_td = np.where(gait.stance, gait.time_left + cfg.gait.t_swing, gait.time_left)
+        Rz = yaw_rotation(state.rpy[:, 2])
+        dp_w = np.einsum("nij,nlj->nli", Rz, self.dp_res_h)
+        self.heuristic_w = plan_footholds(state.p_w, state.rpy[:, 2], state.v_w, cmd, t_td,
+                                          cfg.gait.t_stance, self.ground_z, cfg.footstep)
+        self.foothold_w = self.heuristic_w + dp_w
+        self.foothold_w[..., 2] = self.heuristic_w[..., 2]
+        contact = gait.contact_plan(H, cfg.mpc.dt)
+        lever = np.where(gait.stance[..., None], feet_w, self.foothold_w)
+        x_ref = self._reference(x, cmd)
+        self.x_ref = x_ref[:, 0]
+        if self.rd is not None:
+            self.f_res = self.rd.value()
+        self.u_w = self.mpc.solve(x, x_ref, np.broadcast_to(lever[:, None], (len(x), H, 4, 3)), contact,
+                                  self.f_res)
+
+    def _leg_torques(self, state: RobotState, qL, pb, J) -> np.ndarray:
+        cfg, gait = self.cfg, self.gait
+        R = state.R_wb
+        Rt = np.swapaxes(R, 1, 2)
+        qdL = state.qd.reshape(-1, 4, 3)
+        vb = np.einsum("nlij,nlj->nli", J, qdL)
+        # swing: Cartesian PD on the foot relative to the trunk, trunk frame
+        p_des_w, v_des_w = swing_reference(self.liftoff_w, self.foothold_w, gait.phase, cfg.swing_height,
+                                           cfg.gait.t_swing)
+        p_des_b = np.einsum("nij,nlj->nli", Rt, p_des_w - state.p_w[:, None, :])
+        v_des_b = np.einsum("nij,nlj->nli", Rt, v_des_w - state.v_w[:, None, :]) - np.cross(
+            state.omega_b[:, None, :], p_des_b)
+        F_swing = self.kp * (p_des_b - pb) + self.kd * (v_des_b - vb)
+        # stance: the foot pushes the ground with −u (u = ground force on the robot, world frame)
+        F_stance = -np.einsum("nij,nlj->nli", Rt, self.u_w)
+        F = np.where(gait.stance[..., None], F_stance, F_swing)
+        tau = np.einsum("nlji,nlj->nli", J, F).reshape(-1, 12)
+        if cfg.compensate_legs:
+            tau = tau + state.leg_bias + go1.JOINT_DAMPING * state.qd
+        return np.clip(tau, -go1.TORQUE_LIMITS, go1.TORQUE_LIMITS)

@@ -1,0 +1,201 @@
+"""Convex single-rigid-body MPC (Di Carlo et al. 2018) with an additive residual term.
+
+Discrete model (forward Euler, step dt, horizon H) for env n:
+
+    x_{k+1} = A x_k + dt·B_k u_k + dt·(g + f̂_res),      A = I + dt·A_c,   A_c² = 0  ⇒  A^m = I + m·dt·A_c
+
+f̂_res ∈ R¹² is held constant over the horizon (paper III.D). Swing-leg forces are eliminated: only the
+stance legs of each step are decision variables. Condensing X = X_free + G U gives the dense QP
+
+    min ½ Uᵀ [2(GᵀQ̄G + R̄)] U + [2 GᵀQ̄ (X_free − X_ref)]ᵀ U
+    s.t. |f_x|, |f_y| ≤ μ f_z (pyramid, 4 rows per force), f_min ≤ f_z ≤ f_max.
+
+Cost: Σ_k (x_k − x*_k)ᵀ diag(w_p, w_φ, w_v, w_ω) (x_k − x*_k) + w_u ‖u_k‖².
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from resloco.control import qp
+from resloco.control.srbd import GRAVITY_W, euler_rate_map, rotation_from_rpy, skew
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    horizon: int = 10
+    """Number of prediction steps N."""
+    dt: float = 0.01
+    """Prediction step (s); the MPC also runs at 1/dt (100 Hz)."""
+    w_p: float = 10.0
+    """Weight on CoM position error (scaled per axis by ``axis_p``)."""
+    w_phi: float = 10.0
+    """Weight on Euler-angle error (scaled per axis by ``axis_phi``)."""
+    w_v: float = 0.3
+    """Weight on CoM velocity error."""
+    w_omega: float = 0.3
+    """Weight on body angular-velocity error."""
+    w_u: float = 1e-5
+    """Weight on the ground forces."""
+    axis_p: tuple[float, float, float] = (1.0, 1.0, 5.0)
+    axis_phi: tuple[float, float, float] = (0.5, 0.5, 1.0)
+    axis_v: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    axis_omega: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    mu: float = 0.5
+    """Friction coefficient of the pyramid (the controller's belief, not the simulator's)."""
+    f_min: float = 0.0
+    """Lower bound on a stance foot's normal force (N)."""
+    f_max: float = 150.0
+    """Upper bound on a stance foot's normal force (N)."""
+    solver: str = "daqp"
+    """QP solver: daqp (default, dual active set, warm-started), proxsuite or osqp."""
+    warm_start: bool = True
+
+    def __post_init__(self):
+        qp.check_solver(self.solver)
+        for name in ("w_p", "w_phi", "w_v", "w_omega", "w_u"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"MPC weight {name}={getattr(self, name)} must be >= 0")
+        if self.mu <= 0:
+            raise ValueError(f"MPC friction coefficient mu={self.mu} must be > 0")
+        if not 0 <= self.f_min < self.f_max:
+            raise ValueError(f"need 0 <= f_min < f_max, got f_min={self.f_min}, f_max={self.f_max}")
+
+    def state_weights(self) -> np.ndarray:
+        return np.concatenate([
+            self.w_p * np.asarray(self.axis_p), self.w_phi * np.asarray(self.axis_phi),
+            self.w_v * np.asarray(self.axis_v), self.w_omega * np.asarray(self.axis_omega),
+        ])
+
+
+@dataclass
+class MPCStats:
+    solves: int = 0
+    failures: int = 0
+    build_s: list = field(default_factory=list)
+    solve_s: list = field(default_factory=list)
+
+
+class ConvexMPC:
+    """Batched condensed MPC; one QP per env per call."""
+
+    def __init__(self, num_envs: int, mass: float, inertia_b: np.ndarray, cfg: MPCConfig = MPCConfig()):
+        self.cfg = cfg
+        self.num_envs = num_envs
+        self.mass = mass
+        self.inertia_inv = np.linalg.inv(inertia_b)
+        H = cfg.horizon
+        self.Qbar = np.tile(cfg.state_weights(), H)  # (12H,)
+        k = np.arange(H)
+        self.lag = (k[:, None] - k[None, :]).astype(float)  # (H, H) k - j
+        self.causal = self.lag >= 0
+        self.last_u = np.zeros((num_envs, 4, 3))
+        self.last_u[..., 2] = mass * 9.81 / 4
+        self._warm: list = [None] * num_envs
+        self._warm_key: list = [None] * num_envs
+        self._cons_cache: dict = {}
+        self.stats = MPCStats()
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        idx = np.arange(self.num_envs) if mask is None else np.flatnonzero(mask)
+        for i in idx:
+            self._warm[i] = None
+            self._warm_key[i] = None
+            self.last_u[i] = 0.0
+            self.last_u[i, :, 2] = self.mass * 9.81 / 4
+
+    def _constraints(self, nf: int):
+        """Pyramid rows and bounds for nf force triples (cached by count)."""
+        if nf not in self._cons_cache:
+            mu, c = self.cfg.mu, self.cfg
+            leg = np.array([[1, 0, -mu], [1, 0, mu], [0, 1, -mu], [0, 1, mu]], dtype=float)
+            A = np.kron(np.eye(nf), leg)
+            uA = np.tile([0.0, qp.INF, 0.0, qp.INF], nf)
+            lA = np.tile([-qp.INF, 0.0, -qp.INF, 0.0], nf)
+            fxy = mu * c.f_max
+            ub = np.tile([fxy, fxy, c.f_max], nf)
+            lb = np.tile([-fxy, -fxy, c.f_min], nf)
+            self._cons_cache[nf] = (A, lb, ub, lA, uA)
+        return self._cons_cache[nf]
+
+    def input_matrices(self, x0: np.ndarray, feet_w: np.ndarray, x_ref: np.ndarray):
+        """B_k and A_c·B_k for all legs. x0 (N,12); feet_w (N,H,4,3); x_ref (N,H,12).
+        Returns B (N, H, 12, 4, 3) and AcB (same), the lever arms taken about the reference CoM."""
+        N, H = x0.shape[0], self.cfg.horizon
+        R = rotation_from_rpy(x0[:, 3:6])
+        r = feet_w - x_ref[:, :, None, 0:3]  # (N, H, 4, 3)
+        # ω̇_b = I⁻¹ Rᵀ (r × u) = I⁻¹ Rᵀ [r]× u
+        ang = np.einsum("ij,nkj,nhlkc->nhlic", self.inertia_inv, R, skew(r))  # (N,H,4,3,3)
+        B = np.zeros((N, H, 12, 4, 3))
+        B[:, :, 6:9] = (np.eye(3) / self.mass)[None, None, :, None, :]
+        B[:, :, 9:12] = ang.transpose(0, 1, 3, 2, 4)
+        Mphi = euler_rate_map(x0[:, 3:6])
+        AcB = np.zeros_like(B)
+        AcB[:, :, 0:3] = B[:, :, 6:9]
+        AcB[:, :, 3:6] = np.einsum("nij,nhjlc->nhilc", Mphi, B[:, :, 9:12])
+        return B, AcB, Mphi
+
+    def free_response(self, x0: np.ndarray, Mphi: np.ndarray, f_res: np.ndarray) -> np.ndarray:
+        """X_free (N, H, 12): the state trajectory with u = 0 (gravity and residual only)."""
+        dt, H = self.cfg.dt, self.cfg.horizon
+
+        def Ac(v):
+            out = np.zeros_like(v)
+            out[..., 0:3] = v[..., 6:9]
+            out[..., 3:6] = np.einsum("nij,nj->ni", Mphi, v[..., 9:12])
+            return out
+
+        d = dt * (np.concatenate([np.zeros(6), GRAVITY_W, np.zeros(3)])[None] + f_res)  # (N, 12)
+        m = np.arange(1, H + 1)[None, :, None]  # step k+1 = 1..H
+        # A^m x0 = x0 + m dt Ac x0;  Σ_{j<m} A^j d = m d + dt Ac d · m(m-1)/2
+        return x0[:, None] + m * dt * Ac(x0)[:, None] + m * d[:, None] + (m * (m - 1) / 2) * dt * Ac(d)[:, None]
+
+    def solve(self, x0, x_ref, feet_w, contact, f_res=None) -> np.ndarray:
+        """Solve all envs. x0 (N,12); x_ref (N,H,12); feet_w (N,H,4,3) lever points; contact (N,H,4) bool;
+        f_res (N,12) or None. Returns the first-step forces u_0, shape (N, 4, 3), world frame."""
+        cfg, H, dt = self.cfg, self.cfg.horizon, self.cfg.dt
+        N = x0.shape[0]
+        t0 = time.perf_counter()
+        f_res = np.zeros((N, 12)) if f_res is None else f_res
+        B, AcB, Mphi = self.input_matrices(x0, feet_w, x_ref)
+        err = (self.free_response(x0, Mphi, f_res) - x_ref).reshape(N, 12 * H)
+        build_s = time.perf_counter() - t0
+        out = self.last_u.copy()
+        for n in range(N):
+            t1 = time.perf_counter()
+            js, ls = np.nonzero(contact[n])  # stance (step, leg) pairs
+            nf = js.size
+            if nf == 0:
+                out[n] = 0.0
+                continue
+            Bs = B[n, js, :, ls]  # (nf, 12, 3)
+            ABs = AcB[n, js, :, ls]
+            lag = self.lag[:, js]  # (H, nf)
+            G = dt * (self.causal[:, js, None, None] * Bs[None] + (dt * np.maximum(lag, 0))[:, :, None, None] * ABs[None])
+            G = G.transpose(0, 2, 1, 3).reshape(12 * H, 3 * nf)
+            QG = self.Qbar[:, None] * G
+            Hqp = 2.0 * (G.T @ QG)
+            Hqp[np.diag_indices_from(Hqp)] += 2.0 * cfg.w_u
+            fqp = 2.0 * (QG.T @ err[n])
+            A, lb, ub, lA, uA = self._constraints(nf)
+            key = (tuple(js), tuple(ls))
+            warm = self._warm[n] if (cfg.warm_start and self._warm_key[n] == key) else None
+            t2 = time.perf_counter()
+            u, ok, active = qp.solve(cfg.solver, Hqp, fqp, A, lb, ub, lA, uA, warm)
+            t3 = time.perf_counter()
+            self.stats.solves += 1
+            self.stats.build_s.append(build_s / N + (t2 - t1))
+            self.stats.solve_s.append(t3 - t2)
+            if not ok or not np.all(np.isfinite(u)):
+                self.stats.failures += 1
+                continue  # keep last good forces
+            self._warm[n], self._warm_key[n] = active, key
+            first = js == 0
+            u0 = np.zeros((4, 3))
+            u0[ls[first]] = u.reshape(nf, 3)[first]
+            out[n] = u0
+        self.last_u = out
+        return out

@@ -1,0 +1,72 @@
+"""Dense QP solver adapters, called directly (no qpsolvers layer on the hot path).
+
+Problem:  minimise ½ xᵀHx + fᵀx  s.t.  lb ≤ x ≤ ub,  lA ≤ A x ≤ uA.
+``solve`` returns (x, ok, active) where ``active`` is a warm-start hint the same solver understands
+(for daqp: the sense vector of the previous solution's active constraints).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+SOLVERS = ("daqp", "proxsuite", "osqp")
+INF = 1e30
+
+
+def check_solver(name: str) -> str:
+    if name not in SOLVERS:
+        raise ValueError(f"QP solver {name!r} is not known; allowed: {', '.join(SOLVERS)}")
+    return name
+
+
+def solve_daqp(H, f, A, lb, ub, lA, uA, warm=None):
+    import daqp
+
+    bu = np.concatenate([ub, uA])
+    bl = np.concatenate([lb, lA])
+    if warm is not None and warm.shape == bu.shape:
+        sense = warm.astype(np.int32)
+    else:
+        sense = np.zeros(bu.shape[0], dtype=np.int32)
+    x, _, flag, info = daqp.solve(H, f, A, bu, bl, sense)
+    ok = flag >= 1
+    active = (np.abs(info["lam"]) > 1e-12).astype(np.int32) if ok else None
+    return x, ok, active
+
+
+def solve_proxsuite(H, f, A, lb, ub, lA, uA, warm=None):
+    import proxsuite
+
+    n = H.shape[0]
+    C = np.vstack([np.eye(n), A])
+    lo = np.concatenate([lb, lA])
+    hi = np.concatenate([ub, uA])
+    res = proxsuite.proxqp.dense.solve(
+        H, f, None, None, C, np.maximum(lo, -1e20), np.minimum(hi, 1e20), eps_abs=1e-7, verbose=False
+    )
+    ok = res.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
+    return np.asarray(res.x), ok, None
+
+
+def solve_osqp(H, f, A, lb, ub, lA, uA, warm=None):
+    import osqp
+    import scipy.sparse as sp
+
+    n = H.shape[0]
+    C = sp.csc_matrix(np.vstack([np.eye(n), A]))
+    lo = np.maximum(np.concatenate([lb, lA]), -INF)
+    hi = np.minimum(np.concatenate([ub, uA]), INF)
+    prob = osqp.OSQP()
+    prob.setup(sp.csc_matrix(np.triu(H)), f, C, lo, hi, verbose=False, eps_abs=1e-5, eps_rel=1e-5,
+               polishing=True)
+    res = prob.solve()
+    ok = res.info.status_val in (1, 2)
+    return np.asarray(res.x), ok, None
+
+
+_DISPATCH = {"daqp": solve_daqp, "proxsuite": solve_proxsuite, "osqp": solve_osqp}
+
+
+def solve(name: str, H, f, A, lb, ub, lA, uA, warm=None):
+    """Dispatch to the named solver. Returns (x, ok, warm-start hint or None)."""
+    return _DISPATCH[name](H, f, A, lb, ub, lA, uA, warm)

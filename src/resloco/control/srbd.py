@@ -1,0 +1,105 @@
+"""Single-rigid-body model (paper eq. nominal-dynamics), linearised about the current attitude.
+
+State x = [p_w (CoM position), φ (roll, pitch, yaw; Z-Y-X Euler), v_w (CoM velocity), ω_b (body rate)].
+
+    ṗ = v,   φ̇ = M(φ₀) ω_b,   v̇ = Σ uᵢ / M + g,   ω̇_b = I_B⁻¹ R(φ₀)ᵀ Σ rᵢ × uᵢ
+
+with uᵢ the ground force on foot i (world), rᵢ = p_f,i − p the lever arm. The paper writes I_W⁻¹ for the
+last row; with ω expressed in the body frame the consistent form is I_B⁻¹ Rᵀ (identical at R = I).
+All functions are batched over a leading env axis.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+GRAVITY_W = np.array([0.0, 0.0, -9.81])
+
+
+def rpy_from_matrix(R: np.ndarray) -> np.ndarray:
+    """Z-Y-X Euler angles (roll, pitch, yaw) of R_wb. (N, 3, 3) -> (N, 3)."""
+    roll = np.arctan2(R[..., 2, 1], R[..., 2, 2])
+    pitch = np.arcsin(np.clip(-R[..., 2, 0], -1.0, 1.0))
+    yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def matrix_from_quat(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices from unit quaternions (w, x, y, z). (N, 4) -> (N, 3, 3)."""
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - w * z)
+    R[..., 0, 2] = 2 * (x * z + w * y)
+    R[..., 1, 0] = 2 * (x * y + w * z)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - w * x)
+    R[..., 2, 0] = 2 * (x * z - w * y)
+    R[..., 2, 1] = 2 * (y * z + w * x)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def euler_rate_map(rpy: np.ndarray) -> np.ndarray:
+    """M(φ): body angular velocity -> Z-Y-X Euler-angle rates. (N, 3) -> (N, 3, 3)."""
+    r, p = rpy[..., 0], np.clip(rpy[..., 1], -1.4, 1.4)
+    sr, cr, tp, cp = np.sin(r), np.cos(r), np.tan(p), np.cos(p)
+    M = np.zeros(rpy.shape[:-1] + (3, 3))
+    M[..., 0, 0] = 1.0
+    M[..., 0, 1] = sr * tp
+    M[..., 0, 2] = cr * tp
+    M[..., 1, 1] = cr
+    M[..., 1, 2] = -sr
+    M[..., 2, 1] = sr / cp
+    M[..., 2, 2] = cr / cp
+    return M
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """[v]× for v (..., 3) -> (..., 3, 3)."""
+    S = np.zeros(v.shape + (3,))
+    S[..., 0, 1] = -v[..., 2]
+    S[..., 0, 2] = v[..., 1]
+    S[..., 1, 0] = v[..., 2]
+    S[..., 1, 2] = -v[..., 0]
+    S[..., 2, 0] = -v[..., 1]
+    S[..., 2, 1] = v[..., 0]
+    return S
+
+
+def nominal_derivative(
+    x: np.ndarray, u_w: np.ndarray, feet_w: np.ndarray, mass: float, inertia_b: np.ndarray
+) -> np.ndarray:
+    """f_n(x, u): the nominal continuous dynamics evaluated at x (not linearised).
+
+    x (N, 12); u_w (N, 4, 3) ground forces; feet_w (N, 4, 3) contact points. Returns ẋ (N, 12).
+    Used by the analytic residual-dynamics module.
+    """
+    R = _rotation_from_rpy(x[:, 3:6])
+    r = feet_w - x[:, None, 0:3]
+    torque_w = np.cross(r, u_w).sum(axis=1)
+    xd = np.empty_like(x)
+    xd[:, 0:3] = x[:, 6:9]
+    xd[:, 3:6] = np.einsum("nij,nj->ni", euler_rate_map(x[:, 3:6]), x[:, 9:12])
+    xd[:, 6:9] = u_w.sum(axis=1) / mass + GRAVITY_W
+    xd[:, 9:12] = np.linalg.solve(inertia_b, np.einsum("nji,nj->ni", R, torque_w).T).T
+    return xd
+
+
+def _rotation_from_rpy(rpy: np.ndarray) -> np.ndarray:
+    r, p, y = rpy[..., 0], rpy[..., 1], rpy[..., 2]
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    R = np.empty(rpy.shape[:-1] + (3, 3))
+    R[..., 0, 0] = cy * cp
+    R[..., 0, 1] = cy * sp * sr - sy * cr
+    R[..., 0, 2] = cy * sp * cr + sy * sr
+    R[..., 1, 0] = sy * cp
+    R[..., 1, 1] = sy * sp * sr + cy * cr
+    R[..., 1, 2] = sy * sp * cr - cy * sr
+    R[..., 2, 0] = -sp
+    R[..., 2, 1] = cp * sr
+    R[..., 2, 2] = cp * cr
+    return R
+
+
+rotation_from_rpy = _rotation_from_rpy

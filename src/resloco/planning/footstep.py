@@ -1,0 +1,91 @@
+"""Heuristic footstep planner (Raibert + capture-point feedback, Pratt 2006; Di Carlo et al. 2018).
+
+Touchdown position of a swing leg, world frame (``_w``), for a leg touching down in ``t_left`` s:
+
+    p_td = p_base + v_des·t_left + R_z(ψ + ω_z*·T_st/2) · p_hip,h
+           + v·T_st/2 + k_cp·(v − v_des) + (z/2g)·(v × ω_des) + δp_res
+
+with v and v_des in the yaw-aligned frame rotated to world, the last cross term the centrifugal
+correction for turning. The feedback part (everything after the hip term) is clipped to ±``max_offset``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from resloco.robots import go1
+
+GRAVITY = 9.81
+
+
+@dataclass(frozen=True)
+class FootstepConfig:
+    k_cp: float = 0.03
+    """Capture-point feedback gain on (v − v_des) (s). √(z/g) ≈ 0.17 over-corrects when trotting in place."""
+    max_offset: float = 0.3
+    """Clip of the horizontal heuristic offset from the hip (m)."""
+    hip_width_extra: float = 0.0
+    """Extra lateral offset of the nominal foothold beyond the thigh joint (m)."""
+
+
+def nominal_footprint_b(extra_width: float = 0.0) -> np.ndarray:
+    """Nominal foot positions under the thigh joints in the trunk frame (z = 0). Shape: (4, 3)."""
+    p = go1.HIP_OFFSETS_B.copy()
+    p[:, 1] += go1.LEG_SIDE * (go1.ABAD_LINK + extra_width)
+    return p
+
+
+def yaw_rotation(yaw: np.ndarray) -> np.ndarray:
+    """R_z(yaw). yaw: (N,) -> (N, 3, 3)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    R = np.zeros(yaw.shape + (3, 3))
+    R[..., 0, 0] = c
+    R[..., 0, 1] = -s
+    R[..., 1, 0] = s
+    R[..., 1, 1] = c
+    R[..., 2, 2] = 1.0
+    return R
+
+
+def plan_footholds(
+    p_base_w: np.ndarray,
+    yaw: np.ndarray,
+    v_w: np.ndarray,
+    cmd: np.ndarray,
+    t_left: np.ndarray,
+    t_stance: float,
+    ground_z: np.ndarray,
+    cfg: FootstepConfig = FootstepConfig(),
+    residual_w: np.ndarray | None = None,
+) -> np.ndarray:
+    """Heuristic touchdown positions of all four legs.
+
+    p_base_w (N, 3) trunk position; yaw (N,); v_w (N, 3) base velocity; cmd (N, 3) [v_x, v_y, ω_z] in
+    the yaw-aligned frame; t_left (N, 4) time to touchdown; ground_z (N, 4) ground height expected at the
+    foothold; residual_w (N, 4, 3) optional δp_res. Returns foot-centre targets, shape (N, 4, 3).
+    """
+    N = p_base_w.shape[0]
+    Rz = yaw_rotation(yaw)
+    v_des_h = np.zeros((N, 3))
+    v_des_h[:, :2] = cmd[:, :2]
+    v_des_w = np.einsum("nij,nj->ni", Rz, v_des_h)
+    wz = cmd[:, 2]
+    # hip position at touchdown, rotated by the yaw expected halfway through the next stance
+    Rz_td = yaw_rotation(yaw[:, None] + wz[:, None] * (t_left + 0.5 * t_stance))  # (N, 4, 3, 3)
+    hip = np.einsum("nlij,lj->nli", Rz_td, nominal_footprint_b(cfg.hip_width_extra))
+    p = p_base_w[:, None, :] + v_des_w[:, None, :] * t_left[..., None] + hip
+    v = v_w.copy()
+    v[:, 2] = 0.0
+    height = np.clip(p_base_w[:, 2] - ground_z.mean(axis=1), 0.1, 0.5)
+    omega_des = np.zeros((N, 3))
+    omega_des[:, 2] = wz
+    centrifugal = 0.5 * (height / GRAVITY)[:, None] * np.cross(v, omega_des)
+    offset = 0.5 * t_stance * v + cfg.k_cp * (v - v_des_w) + centrifugal
+    offset = np.clip(offset, -cfg.max_offset, cfg.max_offset)
+    p = p + offset[:, None, :]
+    if residual_w is not None:
+        p = p + residual_w
+    p[..., 2] = ground_z + go1.FOOT_RADIUS
+    return p

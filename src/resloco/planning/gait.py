@@ -1,0 +1,94 @@
+"""Gait scheduler: per-leg phase Φ ∈ [0, 1) within the current stance or swing segment.
+
+Paper (III.C): Φ_k = Φ_{k-1} + δt / T_step (+ δΦ_res). A leg that starts in stance has Φ = 0 and
+T_step = T_stance; when Φ reaches 1 it wraps to 0 and the leg switches to swing (T_step = T_swing),
+and so on. The residual δΦ (one per leg, per control tick) advances or delays a leg's phase.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+GAITS = {
+    # name: per-leg offsets within one stance+swing cycle (fraction of the cycle), leg order FL FR RL RR
+    "trot": (0.0, 0.5, 0.5, 0.0),
+    "stand": None,
+}
+
+
+@dataclass(frozen=True)
+class GaitConfig:
+    name: str = "trot"
+    """Gait pattern: "trot" (diagonal pairs) or "stand" (all feet always in stance)."""
+    t_stance: float = 0.3
+    """Stance duration T_stance (s)."""
+    t_swing: float = 0.3
+    """Swing duration T_swing (s)."""
+
+    def __post_init__(self):
+        if self.name not in GAITS:
+            raise ValueError(f"gait {self.name!r} is not known; allowed: {', '.join(GAITS)}")
+        if self.t_stance <= 0 or self.t_swing <= 0:
+            raise ValueError(f"gait durations must be > 0, got stance={self.t_stance}, swing={self.t_swing}")
+
+
+class GaitScheduler:
+    """Batched phase bookkeeping. Arrays: ``phase`` (N, 4) in [0, 1), ``stance`` (N, 4) bool."""
+
+    def __init__(self, num_envs: int, cfg: GaitConfig = GaitConfig()):
+        self.cfg = cfg
+        self.num_envs = num_envs
+        self.phase = np.zeros((num_envs, 4))
+        self.stance = np.ones((num_envs, 4), dtype=bool)
+        self.reset()
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Put the selected envs (all if ``mask`` is None) at the start of the gait cycle."""
+        mask = np.ones(self.num_envs, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        offsets = GAITS[self.cfg.name]
+        if offsets is None:
+            self.phase[mask] = 0.0
+            self.stance[mask] = True
+            return
+        T = self.cfg.t_stance + self.cfg.t_swing
+        c = np.asarray(offsets) * T  # time into the cycle
+        st = c < self.cfg.t_stance
+        ph = np.where(st, c / self.cfg.t_stance, (c - self.cfg.t_stance) / self.cfg.t_swing)
+        self.phase[mask] = ph
+        self.stance[mask] = st
+
+    @property
+    def segment_duration(self) -> np.ndarray:
+        """T_step of the current segment per leg. Shape: (N, 4)."""
+        return np.where(self.stance, self.cfg.t_stance, self.cfg.t_swing)
+
+    @property
+    def time_left(self) -> np.ndarray:
+        """Nominal time until the current segment ends. Shape: (N, 4)."""
+        return (1.0 - self.phase) * self.segment_duration
+
+    def step(self, dt: float, dphi: np.ndarray | None = None) -> np.ndarray:
+        """Advance by ``dt`` (+ ``dphi``, shape (N, 4)). Returns the legs that switched, (N, 4) bool."""
+        if GAITS[self.cfg.name] is None:
+            return np.zeros((self.num_envs, 4), dtype=bool)
+        inc = dt / self.segment_duration
+        if dphi is not None:
+            inc = inc + dphi
+        self.phase = np.maximum(self.phase + inc, 0.0)
+        switched = self.phase >= 1.0
+        if switched.any():
+            self.phase = np.where(switched, np.minimum(self.phase - 1.0, 0.999), self.phase)
+            self.stance = np.where(switched, ~self.stance, self.stance)
+        return switched
+
+    def contact_plan(self, horizon: int, dt: float) -> np.ndarray:
+        """Planned contact at t + k·dt for k = 0 … horizon-1 (nominal phase rate; a segment that ends
+        inside the horizon is followed by the other one, so horizon·dt must be shorter than a segment). Shape: (N, horizon, 4) bool."""
+        if GAITS[self.cfg.name] is None:
+            return np.ones((self.num_envs, horizon, 4), dtype=bool)
+        t = np.arange(horizon)[None, :, None] * dt  # (1, H, 1)
+        # one switch at most: the horizon (0.1 s) is shorter than any segment (0.3 s)
+        flip = t >= self.time_left[:, None, :]
+        return np.where(flip, ~self.stance[:, None, :], self.stance[:, None, :])

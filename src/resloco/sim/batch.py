@@ -1,0 +1,80 @@
+"""Many worlds in one process, stepped as a batch at 1 kHz.
+
+Each world has its own model (terrains and payloads differ). The batch owns stacked numpy views of the
+state the controller needs, refreshed after every step with one copy per world.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from resloco.sim.world import World, WorldConfig
+
+
+class BatchSim:
+    """Shapes: qpos (N, 19), qvel (N, 18), leg_bias (N, 12) joint-space gravity + Coriolis of the legs,
+    imu (N, 13) = [accelerometer (3, trunk frame), gyro (3), position (3), quat (4, wxyz)]."""
+
+    def __init__(self, configs: list[WorldConfig]):
+        self.worlds = [World(c) for c in configs]
+        self.num_envs = len(self.worlds)
+        self.dt = self.worlds[0].model.opt.timestep
+        self.t = np.zeros(self.num_envs)
+        self.qpos = np.zeros((self.num_envs, 19))
+        self.qvel = np.zeros((self.num_envs, 18))
+        self.leg_bias = np.zeros((self.num_envs, 12))
+        self.imu = np.zeros((self.num_envs, 13))
+        self.tau = np.zeros((self.num_envs, 12))
+
+    def reset(self, idx=None, rpy=None, dz=None) -> None:
+        idx = range(self.num_envs) if idx is None else idx
+        for i in idx:
+            w = self.worlds[i]
+            w.reset(rpy=(0.0, 0.0, 0.0) if rpy is None else rpy[i], dz=0.0 if dz is None else dz[i])
+            self.t[i] = 0.0
+            self._read(i)
+
+    def _read(self, i: int) -> None:
+        d = self.worlds[i].data
+        self.qpos[i] = d.qpos
+        self.qvel[i] = d.qvel
+        self.leg_bias[i] = d.qfrc_bias[6:]
+        self.imu[i] = d.sensordata
+
+    def step(self, tau: np.ndarray, active: np.ndarray | None = None) -> None:
+        """One physics step of every (active) world with joint torques tau (N, 12)."""
+        self.tau[:] = tau
+        for i, w in enumerate(self.worlds):
+            if active is not None and not active[i]:
+                continue
+            d = w.data
+            w.apply_events(self.t[i])
+            d.ctrl[:] = tau[i]
+            mujoco.mj_step(w.model, d)
+            self.t[i] += self.dt
+            self.qpos[i] = d.qpos
+            self.qvel[i] = d.qvel
+            self.leg_bias[i] = d.qfrc_bias[6:]
+            self.imu[i] = d.sensordata
+
+    def bad_contact(self) -> np.ndarray:
+        return np.array([w.bad_contact() for w in self.worlds])
+
+    def foot_contact_forces(self) -> np.ndarray:
+        """Measured ground forces on the feet, world frame, (N, 4, 3) (from MuJoCo's contact solver)."""
+        out = np.zeros((self.num_envs, 4, 3))
+        f6 = np.zeros(6)
+        for i, w in enumerate(self.worlds):
+            d = w.data
+            for c in range(d.ncon):
+                con = d.contact[c]
+                for side, sign in ((0, -1.0), (1, 1.0)):
+                    g = con.geom[side]
+                    hit = np.flatnonzero(w.foot_geoms == g)
+                    if hit.size and con.geom[1 - side] in w.ground_geoms:
+                        mujoco.mj_contactForce(w.model, d, c, f6)
+                        frame = con.frame.reshape(3, 3)
+                        # force of geom[0] on geom[1] in the contact frame; foot = geom[1] -> +
+                        out[i, hit[0]] += sign * (frame.T @ f6[:3])
+        return out

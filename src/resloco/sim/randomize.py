@@ -1,0 +1,163 @@
+"""Seeded domain randomisation of episodes (every row of the paper's Table I).
+
+:func:`sample_batch` gives episode ``i`` its own child seed ``SeedSequence(seed, spawn_key=(i,))`` (what
+``SeedSequence(seed).spawn(n)[i]`` yields), so an episode depends only on ``(seed, i, ranges)``, not on ``n``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from resloco.sim.terrain import MAX_HEIGHT, TERRAIN_KINDS, TerrainConfig
+
+Range = tuple[float, float]
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.asarray(a, dtype=float)
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True)
+class RandomizationRanges:
+    """Uniform sampling ranges, each ``(low, high)`` (per-axis fields hold one pair per axis)."""
+
+    cmd_vel: tuple[Range, Range, Range] = ((-2.0, 2.0), (-1.0, 1.0), (-1.0, 1.0))
+    """Command [v_x (m/s), v_y (m/s), omega_z (rad/s)] in the yaw-aligned body frame."""
+    friction: Range = (0.4, 1.0)
+    """Ground sliding friction coefficient mu."""
+    payload_mass: Range = (-1.0, 5.0)
+    """Mass added to the trunk (kg); negative removes mass."""
+    bumpiness: Range = (0.0, 0.1)
+    """h_env (m): max height difference of rough/stepped terrain, step rise of stairs."""
+    com_offset: tuple[Range, Range, Range] = ((-0.05, 0.05), (-0.05, 0.05), (-0.05, 0.05))
+    """Offset of the trunk CoM, delta p_CoM, per axis x, y, z in the trunk frame (m)."""
+    init_rpy_deg: tuple[Range, Range, Range] = ((-15.0, 15.0), (-15.0, 15.0), (-15.0, 15.0))
+    """Initial trunk roll, pitch, yaw (deg)."""
+    init_dz: Range = (0.0, 0.1)
+    """Initial trunk height added to the nominal spawn height (m)."""
+    terrain_kinds: tuple[str, ...] = ("flat", "rough", "stepped")
+    """Terrain kinds to draw from (subset of ``TERRAIN_KINDS``)."""
+    terrain_probs: tuple[float, ...] = (1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0)
+    """Probability of each entry of ``terrain_kinds`` (normalised to sum 1)."""
+    randomize_mpc_weights: bool = False
+    """Also draw MPC cost weights (``EpisodeParams.mpc_weights``); else that field is None."""
+    mpc_w_pos_rot: Range = (10.0, 30.0)
+    """MPC weights w_p and w_phi (position, orientation), drawn independently."""
+    mpc_w_vel_omega: Range = (0.1, 0.3)
+    """MPC weights w_v and w_omega (linear, angular velocity), drawn independently."""
+
+    def __post_init__(self) -> None:
+        pairs: dict[str, Range] = {
+            "friction": self.friction,
+            "payload_mass": self.payload_mass,
+            "bumpiness": self.bumpiness,
+            "init_dz": self.init_dz,
+            "mpc_w_pos_rot": self.mpc_w_pos_rot,
+            "mpc_w_vel_omega": self.mpc_w_vel_omega,
+        }
+        for name in ("cmd_vel", "com_offset", "init_rpy_deg"):
+            axes = getattr(self, name)
+            if len(axes) != 3:
+                raise ValueError(
+                    f"RandomizationRanges.{name}={axes!r} is invalid; allowed: 3 (low, high) pairs"
+                )
+            pairs.update({f"{name}[{k}]": axes[k] for k in range(3)})
+        for name, pair in pairs.items():
+            if len(pair) != 2 or not np.all(np.isfinite(pair)) or pair[0] > pair[1]:
+                raise ValueError(
+                    f"RandomizationRanges.{name}={pair!r} is invalid; "
+                    "allowed: finite (low, high) with low <= high"
+                )
+        if self.friction[0] <= 0.0:
+            raise ValueError(f"RandomizationRanges.friction={self.friction!r} is invalid; allowed: low > 0")
+        if self.bumpiness[0] < 0.0 or self.bumpiness[1] > MAX_HEIGHT:
+            raise ValueError(
+                f"RandomizationRanges.bumpiness={self.bumpiness!r} is invalid; "
+                f"allowed: within [0, {MAX_HEIGHT}]"
+            )
+        bad = [k for k in self.terrain_kinds if k not in TERRAIN_KINDS]
+        if not self.terrain_kinds or bad:
+            raise ValueError(
+                f"RandomizationRanges.terrain_kinds={self.terrain_kinds!r} is invalid; "
+                f"allowed: non-empty subset of {TERRAIN_KINDS}"
+            )
+        p = np.asarray(self.terrain_probs, dtype=float)
+        if p.shape != (len(self.terrain_kinds),) or np.any(p < 0) or not p.sum() > 0:
+            raise ValueError(
+                f"RandomizationRanges.terrain_probs={self.terrain_probs!r} is invalid; allowed: "
+                f"{len(self.terrain_kinds)} non-negative values with a positive sum"
+            )
+
+
+@dataclass(frozen=True, eq=False)
+class EpisodeParams:
+    """One randomised episode. Arrays are read-only."""
+
+    cmd: np.ndarray
+    """Command [v_x, v_y, omega_z] (m/s, m/s, rad/s), shape (3,)."""
+    friction: float
+    """Ground sliding friction coefficient."""
+    payload_mass: float
+    """Mass added to the trunk (kg)."""
+    com_offset: np.ndarray
+    """Trunk CoM offset in the trunk frame (m), shape (3,)."""
+    terrain: TerrainConfig
+    """Ground; its ``height`` is h_env (0 for flat), its ``seed`` drawn from the episode generator."""
+    init_rpy: np.ndarray
+    """Initial trunk roll, pitch, yaw (rad), shape (3,)."""
+    init_dz: float
+    """Initial trunk height above the nominal spawn height (m)."""
+    mpc_weights: tuple[float, float, float, float] | None
+    """(w_p, w_phi, w_v, w_omega), or None when MPC weights are not randomised."""
+
+
+def _uniform(rng: np.random.Generator, pairs) -> np.ndarray:
+    lo, hi = np.asarray(pairs, dtype=float).T
+    return rng.uniform(lo, hi)
+
+
+def sample_episode(rng: np.random.Generator, ranges: RandomizationRanges | None = None) -> EpisodeParams:
+    """Draw one episode from ``ranges`` (default :class:`RandomizationRanges`). The draw order is fixed;
+    MPC weights are drawn last so toggling ``randomize_mpc_weights`` leaves the other values unchanged."""
+    r = RandomizationRanges() if ranges is None else ranges
+    cmd = _uniform(rng, r.cmd_vel)
+    friction = float(rng.uniform(*r.friction))
+    payload_mass = float(rng.uniform(*r.payload_mass))
+    com_offset = _uniform(rng, r.com_offset)
+    p = np.asarray(r.terrain_probs, dtype=float)
+    kind = r.terrain_kinds[int(rng.choice(len(p), p=p / p.sum()))]
+    height = float(rng.uniform(*r.bumpiness))
+    terrain_seed = int(rng.integers(0, 2**31 - 1))
+    init_rpy = np.deg2rad(_uniform(rng, r.init_rpy_deg))
+    init_dz = float(rng.uniform(*r.init_dz))
+    weights = None
+    if r.randomize_mpc_weights:
+        wp, wphi = rng.uniform(*r.mpc_w_pos_rot, size=2)
+        wv, ww = rng.uniform(*r.mpc_w_vel_omega, size=2)
+        weights = (float(wp), float(wphi), float(wv), float(ww))
+    return EpisodeParams(
+        cmd=_readonly(cmd),
+        friction=friction,
+        payload_mass=payload_mass,
+        com_offset=_readonly(com_offset),
+        terrain=TerrainConfig(kind=kind, height=0.0 if kind == "flat" else height, seed=terrain_seed),
+        init_rpy=_readonly(init_rpy),
+        init_dz=init_dz,
+        mpc_weights=weights,
+    )
+
+
+def episode_rng(seed: int, index: int) -> np.random.Generator:
+    """Generator of episode ``index`` in the batch of ``seed``."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
+
+
+def sample_batch(seed: int, n: int, ranges: RandomizationRanges | None = None) -> list[EpisodeParams]:
+    """``n`` episodes, deterministic per ``seed``; episode ``i`` does not depend on ``n``."""
+    if n < 0:
+        raise ValueError(f"sample_batch n={n!r} is invalid; allowed: n >= 0")
+    return [sample_episode(episode_rng(seed, i), ranges) for i in range(n)]
