@@ -39,12 +39,18 @@ class ControllerConfig:
     """Trunk-origin height above the mean ground height under the feet (m)."""
     swing_height: float = 0.08
     """Apex of the swing foot above the higher of lift-off / touchdown (m)."""
-    kp_swing: tuple[float, float, float] = (600.0, 600.0, 600.0)
+    swing_xy_end: float = 0.7
+    """Swing phase at which the foot's horizontal motion is complete."""
+    kp_swing: tuple[float, float, float] = (800.0, 800.0, 800.0)
     """Cartesian swing stiffness (N/m), trunk frame."""
-    kd_swing: tuple[float, float, float] = (15.0, 15.0, 15.0)
+    kd_swing: tuple[float, float, float] = (20.0, 20.0, 20.0)
     """Cartesian swing damping (N s/m)."""
     dt: float = 0.001
     """Leg-control period (s)."""
+    max_position_error: float = 0.02
+    """The desired xy position integrates the command; it is kept within this distance of the robot (m)."""
+    stance_bias: bool = True
+    """Also add the leg bias torques on stance legs (else swing legs only)."""
     compensate_legs: bool = True
     """Add the legs' gravity/Coriolis torques and joint damping to the commanded torques."""
 
@@ -78,7 +84,7 @@ class Controller:
         self.feet_w = np.zeros((N, 4, 3))
         self.x = np.zeros((N, 12))
         self.x_ref = np.zeros((N, 12))
-        self._initialised = np.zeros(N, dtype=bool)
+        self.p_des_xy = np.zeros((N, 2))
 
     # ------------------------------------------------------------------ residual interface
     def set_footstep_residual(self, dp_h: np.ndarray | None = None, dphi: np.ndarray | None = None) -> None:
@@ -102,7 +108,7 @@ class Controller:
         self.foothold_w[mask] = feet[mask]
         self.heuristic_w[mask] = feet[mask]
         self.ground_z[mask] = feet[mask, :, 2] - go1.FOOT_RADIUS
-        self._initialised |= mask
+        self.p_des_xy[mask] = self.srb_state(state)[mask, 0:2]
         self.tick = 0
 
     # ------------------------------------------------------------------ helpers
@@ -122,7 +128,7 @@ class Controller:
         v_w = np.einsum("nij,nj->ni", Rz, np.c_[cmd[:, :2], np.zeros(len(cmd))])
         t = (np.arange(H) + 1.0)[None, :, None] * dt
         ref = np.zeros((x0.shape[0], H, 12))
-        ref[:, :, 0:2] = x0[:, None, 0:2] + v_w[:, None, :2] * t
+        ref[:, :, 0:2] = self.p_des_xy[:, None, :] + v_w[:, None, :2] * t
         ref[:, :, 2] = (self.ground_z.mean(axis=1) + self.cfg.body_height + self.com_b[2])[:, None]
         ref[:, :, 5] = x0[:, None, 5] + cmd[:, None, 2] * t[..., 0]
         ref[:, :, 6:8] = v_w[:, None, :2]
@@ -144,14 +150,15 @@ class Controller:
         if self.rd is not None:
             self.rd.observe(x, self.u_w * self.gait.stance[..., None], feet_w, state)
         mpc_tick = self.tick % cfg.decimation == 0
-        if mpc_tick:
-            self._plan_and_solve(state, x, feet_w, cmd)
+        # advance the gait first, so the MPC plans with the contact set the legs use next
         switched = self.gait.step(cfg.dt, self.dphi_res if mpc_tick else None)
         if switched.any():
             lift = switched & ~self.gait.stance
             land = switched & self.gait.stance
             self.liftoff_w[lift] = feet_w[lift]
             self.ground_z[land] = feet_w[land][:, 2] - go1.FOOT_RADIUS
+        if mpc_tick or switched.any():
+            self._plan_and_solve(state, x, feet_w, cmd)
         tau = self._leg_torques(state, qL, pb, J)
         self.tick += 1
         return tau
@@ -169,12 +176,17 @@ class Controller:
         self.foothold_w[..., 2] = self.heuristic_w[..., 2]
         contact = gait.contact_plan(H, cfg.mpc.dt)
         lever = np.where(gait.stance[..., None], feet_w, self.foothold_w)
+        # desired position: integrates the command, held within max_position_error of the robot
+        v_cmd_w = np.einsum("nij,nj->ni", Rz[:, :2, :2], cmd[:, :2])
+        e = self.p_des_xy + v_cmd_w * cfg.mpc.dt - x[:, 0:2]
+        n = np.linalg.norm(e, axis=1, keepdims=True)
+        e *= np.minimum(1.0, cfg.max_position_error / np.maximum(n, 1e-9))
+        self.p_des_xy = x[:, 0:2] + e
         x_ref = self._reference(x, cmd)
         self.x_ref = x_ref[:, 0]
         if self.rd is not None:
             self.f_res = self.rd.value()
-        self.u_w = self.mpc.solve(x, x_ref, np.broadcast_to(lever[:, None], (len(x), H, 4, 3)), contact,
-                                  self.f_res)
+        self.u_w = self.mpc.solve(x, x_ref, lever, contact, self.f_res)
 
     def _leg_torques(self, state: RobotState, qL, pb, J) -> np.ndarray:
         cfg, gait = self.cfg, self.gait
@@ -184,7 +196,7 @@ class Controller:
         vb = np.einsum("nlij,nlj->nli", J, qdL)
         # swing: Cartesian PD on the foot relative to the trunk, trunk frame
         p_des_w, v_des_w = swing_reference(self.liftoff_w, self.foothold_w, gait.phase, cfg.swing_height,
-                                           cfg.gait.t_swing)
+                                           cfg.gait.t_swing, cfg.swing_xy_end)
         p_des_b = np.einsum("nij,nlj->nli", Rt, p_des_w - state.p_w[:, None, :])
         v_des_b = np.einsum("nij,nlj->nli", Rt, v_des_w - state.v_w[:, None, :]) - np.cross(
             state.omega_b[:, None, :], p_des_b)
@@ -194,5 +206,6 @@ class Controller:
         F = np.where(gait.stance[..., None], F_stance, F_swing)
         tau = np.einsum("nlji,nlj->nli", J, F).reshape(-1, 12)
         if cfg.compensate_legs:
-            tau = tau + state.leg_bias + go1.JOINT_DAMPING * state.qd
+            bias = state.leg_bias if cfg.stance_bias else state.leg_bias * np.repeat(~gait.stance, 3, axis=1)
+            tau = tau + bias + go1.JOINT_DAMPING * state.qd + go1.JOINT_FRICTIONLOSS * np.tanh(state.qd / 0.05)
         return np.clip(tau, -go1.TORQUE_LIMITS, go1.TORQUE_LIMITS)

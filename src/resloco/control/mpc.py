@@ -90,8 +90,11 @@ class ConvexMPC:
         H = cfg.horizon
         self.Qbar = np.tile(cfg.state_weights(), H)  # (12H,)
         k = np.arange(H)
-        self.lag = (k[:, None] - k[None, :]).astype(float)  # (H, H) k - j
-        self.causal = self.lag >= 0
+        lag = (k[:, None] - k[None, :]).astype(float)  # (H, H): row k (x_{k+1}), column j (u_j)
+        self.a = cfg.dt * (lag >= 0)
+        self.b = cfg.dt**2 * np.maximum(lag, 0.0)
+        a, b = self.a, self.b
+        self.S4 = np.stack([a.T @ a, a.T @ b, b.T @ a, b.T @ b])  # pairs with P = [BB, BA, AB, AA]
         self.last_u = np.zeros((num_envs, 4, 3))
         self.last_u[..., 2] = mass * 9.81 / 4
         self._warm: list = [None] * num_envs
@@ -121,21 +124,23 @@ class ConvexMPC:
             self._cons_cache[nf] = (A, lb, ub, lA, uA)
         return self._cons_cache[nf]
 
-    def input_matrices(self, x0: np.ndarray, feet_w: np.ndarray, x_ref: np.ndarray):
-        """B_k and A_c·B_k for all legs. x0 (N,12); feet_w (N,H,4,3); x_ref (N,H,12).
-        Returns B (N, H, 12, 4, 3) and AcB (same), the lever arms taken about the reference CoM."""
-        N, H = x0.shape[0], self.cfg.horizon
+    def input_matrices(self, x0: np.ndarray, feet_w: np.ndarray):
+        """B and A_c·B for all four legs, lever arms about the current CoM, held over the horizon.
+        x0 (N, 12); feet_w (N, 4, 3). Returns B (N, 12, 12), AcB (N, 12, 12), M(φ₀) (N, 3, 3);
+        the columns of B are (leg, xyz) in leg order."""
+        N = x0.shape[0]
         R = rotation_from_rpy(x0[:, 3:6])
-        r = feet_w - x_ref[:, :, None, 0:3]  # (N, H, 4, 3)
+        r = feet_w - x0[:, None, 0:3]  # (N, 4, 3)
         # ω̇_b = I⁻¹ Rᵀ (r × u) = I⁻¹ Rᵀ [r]× u
-        ang = np.einsum("ij,nkj,nhlkc->nhlic", self.inertia_inv, R, skew(r))  # (N,H,4,3,3)
-        B = np.zeros((N, H, 12, 4, 3))
-        B[:, :, 6:9] = (np.eye(3) / self.mass)[None, None, :, None, :]
-        B[:, :, 9:12] = ang.transpose(0, 1, 3, 2, 4)
+        IR = self.inertia_inv @ np.swapaxes(R, 1, 2)  # (N, 3, 3)
+        B = np.zeros((N, 12, 4, 3))
+        B[:, 6:9] = (np.eye(3) / self.mass)[None, :, None, :]
+        B[:, 9:12] = np.einsum("nik,nlkc->nilc", IR, skew(r))
+        B = B.reshape(N, 12, 12)
         Mphi = euler_rate_map(x0[:, 3:6])
         AcB = np.zeros_like(B)
-        AcB[:, :, 0:3] = B[:, :, 6:9]
-        AcB[:, :, 3:6] = np.einsum("nij,nhjlc->nhilc", Mphi, B[:, :, 9:12])
+        AcB[:, 0:3] = B[:, 6:9]
+        AcB[:, 3:6] = Mphi @ B[:, 9:12]
         return B, AcB, Mphi
 
     def free_response(self, x0: np.ndarray, Mphi: np.ndarray, f_res: np.ndarray) -> np.ndarray:
@@ -154,15 +159,29 @@ class ConvexMPC:
         return x0[:, None] + m * dt * Ac(x0)[:, None] + m * d[:, None] + (m * (m - 1) / 2) * dt * Ac(d)[:, None]
 
     def solve(self, x0, x_ref, feet_w, contact, f_res=None) -> np.ndarray:
-        """Solve all envs. x0 (N,12); x_ref (N,H,12); feet_w (N,H,4,3) lever points; contact (N,H,4) bool;
-        f_res (N,12) or None. Returns the first-step forces u_0, shape (N, 4, 3), world frame."""
-        cfg, H, dt = self.cfg, self.cfg.horizon, self.cfg.dt
+        """Solve all envs. x0 (N,12); x_ref (N,H,12); feet_w (N,4,3) lever points (stance feet, planned
+        footholds of legs that touch down inside the horizon); contact (N,H,4) bool; f_res (N,12) or
+        None. Returns the first-step forces u_0, shape (N, 4, 3), world frame.
+
+        Condensing uses the structure G[k, j] = a_kj·B + b_kj·A_c B with a_kj = dt·[j ≤ k] and
+        b_kj = dt²·max(k − j, 0), so GᵀQ̄G is assembled from four 12×12 products per env and four
+        constant H×H tables instead of forming G.
+        """
+        cfg, H = self.cfg, self.cfg.horizon
         N = x0.shape[0]
         t0 = time.perf_counter()
         f_res = np.zeros((N, 12)) if f_res is None else f_res
-        B, AcB, Mphi = self.input_matrices(x0, feet_w, x_ref)
-        err = (self.free_response(x0, Mphi, f_res) - x_ref).reshape(N, 12 * H)
-        build_s = time.perf_counter() - t0
+        B, AcB, Mphi = self.input_matrices(x0, feet_w)
+        e = self.free_response(x0, Mphi, f_res) - x_ref  # (N, H, 12)
+        q = self.Qbar[:12]
+        QB, QA = q[:, None] * B, q[:, None] * AcB
+        Bt, At = np.swapaxes(B, 1, 2), np.swapaxes(AcB, 1, 2)
+        P = np.stack([Bt @ QB, Bt @ QA, At @ QB, At @ QA], axis=1)  # (N, 4, 12, 12)
+        Ea = np.einsum("kj,nkc->njc", self.a, e)
+        Eb = np.einsum("kj,nkc->njc", self.b, e)
+        f_full = 2.0 * (np.einsum("nca,njc->nja", QB, Ea) + np.einsum("nca,njc->nja", QA, Eb))
+        f_full = f_full.reshape(N, 12 * H)
+        build_s = (time.perf_counter() - t0) / N
         out = self.last_u.copy()
         for n in range(N):
             t1 = time.perf_counter()
@@ -171,23 +190,20 @@ class ConvexMPC:
             if nf == 0:
                 out[n] = 0.0
                 continue
-            Bs = B[n, js, :, ls]  # (nf, 12, 3)
-            ABs = AcB[n, js, :, ls]
-            lag = self.lag[:, js]  # (H, nf)
-            G = dt * (self.causal[:, js, None, None] * Bs[None] + (dt * np.maximum(lag, 0))[:, :, None, None] * ABs[None])
-            G = G.transpose(0, 2, 1, 3).reshape(12 * H, 3 * nf)
-            QG = self.Qbar[:, None] * G
-            Hqp = 2.0 * (G.T @ QG)
-            Hqp[np.diag_indices_from(Hqp)] += 2.0 * cfg.w_u
-            fqp = 2.0 * (QG.T @ err[n])
+            J3 = np.repeat(js, 3)
+            L3 = (3 * ls[:, None] + np.arange(3)).ravel()
+            Hqp = (self.S4[:, J3[:, None], J3[None, :]] * P[n][:, L3[:, None], L3[None, :]]).sum(axis=0)
+            Hqp *= 2.0
+            Hqp.flat[:: 3 * nf + 1] += 2.0 * cfg.w_u
+            fqp = f_full[n, 12 * J3 + L3]
             A, lb, ub, lA, uA = self._constraints(nf)
-            key = (tuple(js), tuple(ls))
+            key = contact[n].tobytes()
             warm = self._warm[n] if (cfg.warm_start and self._warm_key[n] == key) else None
             t2 = time.perf_counter()
             u, ok, active = qp.solve(cfg.solver, Hqp, fqp, A, lb, ub, lA, uA, warm)
             t3 = time.perf_counter()
             self.stats.solves += 1
-            self.stats.build_s.append(build_s / N + (t2 - t1))
+            self.stats.build_s.append(build_s + (t2 - t1))
             self.stats.solve_s.append(t3 - t2)
             if not ok or not np.all(np.isfinite(u)):
                 self.stats.failures += 1

@@ -40,6 +40,9 @@ TORQUE_LIMITS = np.array([23.7, 23.7, 35.55] * 4)
 JOINT_DAMPING = np.array([1.0, 0.6, 0.6] * 4)
 """Joint damping of the MJCF (N m s / rad); the leg controller compensates it."""
 
+JOINT_FRICTIONLOSS = 0.2
+"""Dry friction of every joint in the MJCF (N m); compensated with a smooth sign."""
+
 HOME_JOINTS = np.array([0.0, 0.9, -1.8] * 4)
 NOMINAL_HEIGHT = 0.30
 """Trunk-origin height above flat ground that the controller regulates (m)."""
