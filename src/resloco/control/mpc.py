@@ -100,6 +100,7 @@ class ConvexMPC:
         self._warm: list = [None] * num_envs
         self._warm_key: list = [None] * num_envs
         self._cons_cache: dict = {}
+        self._pattern_cache: dict = {}
         self.stats = MPCStats()
 
     def reset(self, mask: np.ndarray | None = None) -> None:
@@ -109,6 +110,24 @@ class ConvexMPC:
             self._warm_key[i] = None
             self.last_u[i] = 0.0
             self.last_u[i, :, 2] = self.mass * 9.81 / 4
+
+    def _pattern(self, key: bytes, contact: np.ndarray):
+        """Everything that depends only on the contact pattern (H, 4), cached: index sets of the stance
+        variables, the constant part of the Hessian (S tables pre-scaled by 2), the constraints."""
+        pat = self._pattern_cache.get(key)
+        if pat is None and key not in self._pattern_cache:
+            js, ls = np.nonzero(contact)
+            nf = js.size
+            if nf == 0:
+                self._pattern_cache[key] = None
+                return None
+            J3 = np.repeat(js, 3)
+            L3 = (3 * ls[:, None] + np.arange(3)).ravel()
+            S4sub = 2.0 * self.S4[:, J3[:, None], J3[None, :]]
+            first = np.flatnonzero(js == 0)
+            pat = (nf, first, ls[first], S4sub, L3[:, None], L3[None, :], 12 * J3 + L3, self._constraints(nf))
+            self._pattern_cache[key] = pat
+        return pat
 
     def _constraints(self, nf: int):
         """Pyramid rows and bounds for nf force triples (cached by count)."""
@@ -185,19 +204,16 @@ class ConvexMPC:
         out = self.last_u.copy()
         for n in range(N):
             t1 = time.perf_counter()
-            js, ls = np.nonzero(contact[n])  # stance (step, leg) pairs
-            nf = js.size
-            if nf == 0:
+            key = contact[n].tobytes()
+            pat = self._pattern(key, contact[n])
+            if pat is None:
                 out[n] = 0.0
                 continue
-            J3 = np.repeat(js, 3)
-            L3 = (3 * ls[:, None] + np.arange(3)).ravel()
-            Hqp = (self.S4[:, J3[:, None], J3[None, :]] * P[n][:, L3[:, None], L3[None, :]]).sum(axis=0)
-            Hqp *= 2.0
+            nf, first_rows, first_legs, S4sub, Lr, Lc, fidx, cons = pat
+            Hqp = np.einsum("tij,tij->ij", S4sub, P[n][:, Lr, Lc])
             Hqp.flat[:: 3 * nf + 1] += 2.0 * cfg.w_u
-            fqp = f_full[n, 12 * J3 + L3]
-            A, lb, ub, lA, uA = self._constraints(nf)
-            key = contact[n].tobytes()
+            fqp = f_full[n, fidx]
+            A, lb, ub, lA, uA = cons
             warm = self._warm[n] if (cfg.warm_start and self._warm_key[n] == key) else None
             t2 = time.perf_counter()
             u, ok, active = qp.solve(cfg.solver, Hqp, fqp, A, lb, ub, lA, uA, warm)
@@ -209,9 +225,8 @@ class ConvexMPC:
                 self.stats.failures += 1
                 continue  # keep last good forces
             self._warm[n], self._warm_key[n] = active, key
-            first = js == 0
             u0 = np.zeros((4, 3))
-            u0[ls[first]] = u.reshape(nf, 3)[first]
+            u0[first_legs] = u.reshape(nf, 3)[first_rows]
             out[n] = u0
         self.last_u = out
         return out

@@ -31,6 +31,10 @@ from resloco.robots import go1
 GRAVITY_W = np.array([0.0, 0.0, -9.81])
 _DIAG = np.arange(6)
 _AXIS_GROUP = np.array([0, 0, 1])  # x, y share covariance group 0; z is group 1 (with height measurements)
+_R1, _R2 = np.array([1, 2, 0]), np.array([2, 0, 1])  # a x b = a[R1] b[R2] - a[R2] b[R1]
+_L1, _L2 = go1.THIGH_LENGTH, go1.CALF_LENGTH
+_HIP_B = go1.HIP_OFFSETS_B.T[:, None]  # (3, 1, 4)
+_VY = go1.LEG_SIDE * go1.ABAD_LINK  # (4,)
 
 
 def _measurement_matrix() -> np.ndarray:
@@ -64,6 +68,28 @@ def _spd_inv(A: np.ndarray) -> np.ndarray:
         X[:, k] = -col * piv
         X[k, k] = piv
     return np.moveaxis(X, -1, 0).reshape(A.shape)
+
+
+def _leg_kinematics(q: np.ndarray, qd: np.ndarray, out: np.ndarray) -> None:
+    """Fused ``go1.foot_position_b`` and ``foot_jacobian_b(q) @ qd`` (same model, fewer numpy calls).
+
+    q, qd: (N, 4, 3). Writes out[:, :, 0:4] = foot_b (xyz, leg) and out[:, :, 4:8] = J qd. out: (N, 3, >= 8)."""
+    a = q.copy()
+    a[..., 2] += a[..., 1]  # (q0, q1, q1 + q2)
+    s, c = np.sin(a), np.cos(a)
+    s0, c0 = s[..., 0], c[..., 0]
+    vx = -_L1 * s[..., 1] - _L2 * s[..., 2]
+    vz = -_L1 * c[..., 1] - _L2 * c[..., 2]
+    y, zz = c0 * _VY - s0 * vz, s0 * _VY + c0 * vz  # hip-relative foot y, z
+    out[:, 0, 0:4] = vx
+    out[:, 1, 0:4] = y
+    out[:, 2, 0:4] = zz
+    out[:, :, 0:4] += _HIP_B[:, 0]
+    w1, w12 = qd[..., 1], qd[..., 1] + qd[..., 2]
+    dvz = _L1 * s[..., 1] * w1 + _L2 * s[..., 2] * w12
+    out[:, 0, 4:8] = -_L1 * c[..., 1] * w1 - _L2 * c[..., 2] * w12
+    out[:, 1, 4:8] = -qd[..., 0] * zz - s0 * dvz
+    out[:, 2, 4:8] = qd[..., 0] * y + c0 * dvz
 
 
 def _riccati_step(P: np.ndarray, q_diag: np.ndarray, w: np.ndarray, dt: float):
@@ -166,6 +192,7 @@ class LinearKF:
         self._x = np.zeros((num_envs, 3, 6))  # [env, axis, (p, v, f1..f4)]
         self._x[:, 2, 2:] = foot_radius
         self._z = np.zeros((num_envs, 3, 12))  # measurement buffer; height slots stay constant
+        self._buf = np.zeros((num_envs, 3, 10))
         self._z[:, 2, 8:12] = foot_radius
         if gain_mode == "exact":
             self._P = _initial_cov((num_envs, 2))
@@ -187,14 +214,17 @@ class LinearKF:
         R_wb: (N, 3, 3) trunk orientation; gyro_b: (N, 3) trunk angular velocity (trunk frame);
         acc_b: (N, 3) accelerometer specific force (trunk frame, +9.81 z at rest); q, qd: (N, 12) joints;
         contact: (N, 4) stance trust in [0, 1]. Returns copies of (p_w (N, 3), v_w (N, 3))."""
-        n, dt, x = self.num_envs, self.dt, self._x
-        qb, qdb = q.reshape(n, 4, 3), qd.reshape(n, 4, 3)
-        p_b = go1.foot_position_b(qb)
-        v_rel_b = (go1.foot_jacobian_b(qb) @ qdb[..., None])[..., 0] + np.cross(gyro_b[:, None], p_b)
+        n, dt, x, buf = self.num_envs, self.dt, self._x, self._buf
+        _leg_kinematics(q.reshape(n, 4, 3), qd.reshape(n, 4, 3), buf)
+        buf[:, :, 8] = gyro_b
+        buf[:, :, 9] = acc_b
+        rot = R_wb @ buf  # (N, 3, 10): [R p_b (4), R J qd (4), w_w, R acc_b]
+        rel_w, w_w = rot[:, :, 0:4], rot[:, :, 8]
         z = self._z
-        z[:, :, 0:4] = R_wb @ np.swapaxes(p_b, 1, 2)
-        z[:, :, 4:8] = -(R_wb @ np.swapaxes(v_rel_b, 1, 2))
-        a_w = (R_wb @ acc_b[..., None])[..., 0] + GRAVITY_W
+        z[:, :, 0:4] = rel_w
+        # stance foot still: v = -(R J qd + w_w x (R p_b))
+        z[:, :, 4:8] = -rot[:, :, 4:8] - (w_w[:, _R1, None] * rel_w[:, _R2] - w_w[:, _R2, None] * rel_w[:, _R1])
+        a_w = rot[:, :, 9] + GRAVITY_W
         x[:, :, 0] += dt * x[:, :, 1] + (0.5 * dt * dt) * a_w
         x[:, :, 1] += dt * a_w
         c = np.clip(contact, 0.0, 1.0)
@@ -202,11 +232,13 @@ class LinearKF:
             q_diag, w = _noise(c, dt, self._params)
             self._P, K = _riccati_step(self._P, q_diag, w, dt)
             K = K[:, _AXIS_GROUP]
-        else:
-            cc = np.stack([1.0 - c, c], -1)  # multilinear weights of the 16 stance/swing patterns
-            wts = np.einsum("na,nb,nc,nd->nabcd", cc[:, 0], cc[:, 1], cc[:, 2], cc[:, 3]).reshape(n, 16)
-            K = (wts @ self._table).reshape(n, 3, 6, 12)
-        x += (K @ (z - x @ _H.T)[..., None])[..., 0]
+        else:  # multilinear weights of the 16 stance/swing patterns, leg 0 = most significant bit
+            cc = np.stack([1.0 - c, c], -1)
+            w01 = (cc[:, 0, :, None] * cc[:, 1, None, :]).reshape(n, 4, 1)
+            w23 = (cc[:, 2, :, None] * cc[:, 3, None, :]).reshape(n, 1, 4)
+            K = ((w01 * w23).reshape(n, 16) @ self._table).reshape(n, 3, 6, 12)
+        innov = z - (x.reshape(-1, 6) @ _H.T).reshape(n, 3, 12)
+        x += np.einsum("nasj,naj->nas", K, innov)
         return self.p_w, self.v_w
 
     @property

@@ -1,0 +1,120 @@
+"""`resloco bench`: speed figures, each beside a baseline measured in the same run.
+
+- ``mpc_tick_ms``: median MPC tick per env (build + solve) with the chosen solver, from the closed loop
+  of N worlds (the batched part of the build is shared by the N envs);
+  ``mpc_tick_ms_osqp`` / ``mpc_tick_ms_proxsuite``: the same recorded QPs solved by the other solvers
+  (build time added), with their max deviation from the chosen solver's solution.
+- ``overhead_ratio``: wall time of the closed loop / bare ``mj_step`` of the same worlds replaying the
+  same torques for the same simulated time.
+- ``realtime_factor_1`` / ``realtime_factor_100``: simulated seconds per wall second, summed over worlds.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+
+import mujoco
+import numpy as np
+
+from resloco.control import qp
+from resloco.control.controller import Controller, ControllerConfig
+from resloco.control.state import RobotState
+from resloco.sim.batch import BatchSim
+from resloco.sim.world import WorldConfig
+
+
+class _Recorder:
+    """Wraps qp.solve to keep a sample of the QPs the MPC solved."""
+
+    def __init__(self, keep_every: int = 7, limit: int = 300):
+        self.problems: list = []
+        self.keep_every, self.limit, self.count = keep_every, limit, 0
+        self._orig = qp.solve
+
+    def __enter__(self):
+        def rec(name, *args):
+            self.count += 1
+            if self.count % self.keep_every == 0 and len(self.problems) < self.limit:
+                self.problems.append(tuple(np.array(a, copy=True) if a is not None else None for a in args[:7]))
+            return self._orig(name, *args)
+
+        qp.solve = rec
+        return self
+
+    def __exit__(self, *exc):
+        qp.solve = self._orig
+
+
+def _closed_loop(num_worlds: int, seconds: float, cmd=(0.5, 0.0, 0.0)):
+    sim = BatchSim([WorldConfig() for _ in range(num_worlds)])
+    sim.reset()
+    ctl = Controller(num_worlds, ControllerConfig())
+    ctl.reset(RobotState.from_mujoco(sim.qpos, sim.qvel, sim.leg_bias))
+    c = np.tile(cmd, (num_worlds, 1))
+    n = int(seconds / sim.dt)
+    taus = np.zeros((n, num_worlds, 12))
+    t0 = time.perf_counter()
+    for k in range(n):
+        tau = ctl.step(RobotState.from_mujoco(sim.qpos, sim.qvel, sim.leg_bias), c)
+        sim.step(tau)
+        taus[k] = tau
+    wall = time.perf_counter() - t0
+    return wall, taus, ctl
+
+
+def _bare(num_worlds: int, taus: np.ndarray) -> float:
+    sim = BatchSim([WorldConfig() for _ in range(num_worlds)])
+    sim.reset()
+    worlds = [(w.model, w.data) for w in sim.worlds]
+    t0 = time.perf_counter()
+    for tau in taus:
+        for i, (m, d) in enumerate(worlds):
+            d.ctrl[:] = tau[i]
+            mujoco.mj_step(m, d)
+    return time.perf_counter() - t0
+
+
+def _solver_comparison(problems, build_ms: float) -> dict:
+    out = {}
+    ref = [qp.solve("daqp", *p)[0] for p in problems]
+    for name in qp.SOLVERS:
+        times, dev = [], []
+        for p, x_ref in zip(problems, ref):
+            t0 = time.perf_counter()
+            x, ok, _ = qp.solve(name, *p)
+            times.append(time.perf_counter() - t0)
+            dev.append(np.abs(x - x_ref).max() if ok else np.inf)
+        out[name] = {"solve_ms": float(np.median(times) * 1e3), "tick_ms": float(np.median(times) * 1e3 + build_ms),
+                     "max_dev_N": float(np.max(dev)), "median_dev_N": float(np.median(dev))}
+    return out
+
+
+def bench_control(num_worlds: int = 100, seconds: float = 1.0) -> dict:
+    wall1, taus1, ctl1 = _closed_loop(1, max(seconds, 2.0))
+    st = ctl1.mpc.stats
+    tick = np.asarray(st.build_s) + np.asarray(st.solve_s)
+    with _Recorder(keep_every=max(1, num_worlds // 3)) as rec:
+        wallN, tausN, ctlN = _closed_loop(num_worlds, seconds)
+    bareN = _bare(num_worlds, tausN)
+    stN = ctlN.mpc.stats
+    tickN = np.asarray(stN.build_s) + np.asarray(stN.solve_s)
+    solvers = _solver_comparison(rec.problems, float(np.median(stN.build_s) * 1e3))
+    return {
+        "machine": f"{platform.processor() or platform.machine()}, {__import__('os').cpu_count()} cores",
+        "solver": ControllerConfig().mpc.solver,
+        "mpc_tick_ms": float(np.median(tickN) * 1e3),
+        "mpc_tick_ms_single_world": float(np.median(tick) * 1e3),
+        "mpc_tick_ms_osqp": solvers["osqp"]["tick_ms"],
+        "mpc_tick_ms_proxsuite": solvers["proxsuite"]["tick_ms"],
+        "solvers_on_recorded_qps": solvers,
+        "qps_compared": len(rec.problems),
+        "overhead_ratio": float(wallN / bareN),
+        "closed_loop_s": float(wallN),
+        "bare_mujoco_s": float(bareN),
+        "realtime_factor_1": float(taus1.shape[0] * 1e-3 / wall1),
+        f"realtime_factor_{num_worlds}": float(num_worlds * seconds / wallN),
+        "bare_realtime_factor_" + str(num_worlds): float(num_worlds * seconds / bareN),
+        "num_worlds": num_worlds,
+        "simulated_seconds": seconds,
+    }

@@ -1,0 +1,136 @@
+"""Command line: ``resloco run | demo | bench``. Bad input exits with a one-line error (status 2)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+
+def _floats(text: str, n: int, flag: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != n or not all(np.isfinite(vals)):
+        raise ValueError(f"{flag} {text!r} is malformed; expected {n} comma-separated numbers")
+    return vals
+
+
+def _positive(text: str, flag: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise ValueError(f"{flag} {text!r} is not a number") from None
+    if not v > 0:
+        raise ValueError(f"{flag} {v} must be > 0")
+    return v
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="resloco", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="simulate one episode and write summary.json, traces, plots")
+    r.add_argument("--controller", default="vanilla-mpc")
+    r.add_argument("--terrain", default="flat", help="flat | rough | stepped | stairs")
+    r.add_argument("--terrain-height", default="0.05", help="h_env: max height difference (m)")
+    r.add_argument("--friction", default="0.8")
+    r.add_argument("--payload", default="0", help="payload mass (kg)")
+    r.add_argument("--payload-pos", default="0,0,0.05", help="x,y,z in the trunk frame (m)")
+    r.add_argument("--payload-at", default="0", help="attach time (s)")
+    r.add_argument("--push", action="append", default=[], help="time,fx,fy,fz,duration (repeatable)")
+    r.add_argument("--cmd", default="0.5,0,0", help="v_x,v_y,omega_z")
+    r.add_argument("--duration", default="10")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--estimator", default="ground-truth", help="ground-truth | kf")
+    r.add_argument("--out", default="runs/run")
+    r.add_argument("--video", action="store_true")
+
+    d = sub.add_parser("demo", help="the nominal controller on flat, rough and stepped ground")
+    d.add_argument("--out", default="runs/demo")
+    d.add_argument("--duration", type=float, default=6.0)
+    d.add_argument("--no-video", action="store_true")
+
+    b = sub.add_parser("bench", help="speed figures, each beside a baseline measured in the same run")
+    b.add_argument("what", nargs="?", default="control", choices=["control"])
+    b.add_argument("--json", default=None)
+    b.add_argument("--worlds", type=int, default=100)
+    b.add_argument("--seconds", type=float, default=1.0)
+    return p
+
+
+def _world_from_args(a):
+    from resloco.sim.terrain import TerrainConfig
+    from resloco.sim.world import Push, WorldConfig
+
+    try:
+        height = float(a.terrain_height)
+    except ValueError:
+        raise ValueError(f"--terrain-height {a.terrain_height!r} is not a number") from None
+    terrain = TerrainConfig(kind=a.terrain, height=height if a.terrain != "flat" else 0.0, seed=a.seed)
+    try:
+        payload = float(a.payload)
+        payload_at = float(a.payload_at)
+    except ValueError:
+        raise ValueError(f"--payload {a.payload!r} / --payload-at {a.payload_at!r} must be numbers") from None
+    if payload < 0:
+        raise ValueError(f"--payload {payload} must be >= 0 kg")
+    friction = _positive(a.friction, "--friction")
+    pushes = tuple(Push.parse(s) for s in a.push)
+    return WorldConfig(terrain=terrain, friction=friction, payload_mass=payload,
+                       payload_pos=_floats(a.payload_pos, 3, "--payload-pos"), payload_at=payload_at,
+                       pushes=pushes)
+
+
+def cmd_run(a) -> int:
+    from resloco.experiments.episode import EpisodeConfig, check_controller, check_estimator, run_episodes
+    from resloco.experiments.report import write_run
+
+    check_controller(a.controller)
+    check_estimator(a.estimator)
+    world = _world_from_args(a)
+    ep = EpisodeConfig(world=world, cmd=_floats(a.cmd, 3, "--cmd"), duration=_positive(a.duration, "--duration"),
+                       seed=a.seed)
+    res = run_episodes([ep], controller=a.controller, estimator=a.estimator, progress=sys.stderr.isatty())[0]
+    write_run(res, ep, a.out, video=a.video, argv=sys.argv[1:])
+    print(json.dumps(res["summary"], indent=1))
+    return 0
+
+
+def cmd_demo(a) -> int:
+    from resloco.experiments.demo import demo
+
+    demo(a.out, duration=a.duration, video=not a.no_video)
+    return 0
+
+
+def cmd_bench(a) -> int:
+    from resloco.benchmarks import bench_control
+
+    if a.worlds < 1:
+        raise ValueError(f"--worlds {a.worlds} must be >= 1")
+    out = bench_control(num_worlds=a.worlds, seconds=a.seconds)
+    text = json.dumps(out, indent=1)
+    print(text)
+    if a.json:
+        os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
+        with open(a.json, "w") as f:
+            f.write(text + "\n")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = _parser().parse_args(argv)
+    try:
+        return {"run": cmd_run, "demo": cmd_demo, "bench": cmd_bench}[a.command](a)
+    except ValueError as e:
+        print(f"resloco {a.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

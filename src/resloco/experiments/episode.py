@@ -1,0 +1,194 @@
+"""Closed-loop episodes: N worlds + one batched controller (+ optional estimator), with traces and the
+summary metrics of DESIGN.md §5.
+
+Metric definitions (refinements written down here):
+- ``rms_vel_error`` = sqrt(mean_t (e_vx² + e_vy² + e_ωz²)), v of the trunk in the yaw-aligned frame,
+  sampled at 100 Hz from t = 1 s to the end or the fall; the command ramps in over the first 0.5 s.
+- ``rms_roll`` likewise over roll (roll* = 0).
+- A fall: a non-foot geom touches the ground, |roll| or |pitch| > 1 rad, or the trunk origin lower than
+  half the nominal height above the terrain under it. Checked at 100 Hz.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from resloco.control.controller import Controller, ControllerConfig
+from resloco.control.srbd import matrix_from_quat, rpy_from_matrix
+from resloco.control.state import RobotState
+from resloco.planning.footstep import yaw_rotation
+from resloco.robots import go1
+from resloco.sim.batch import BatchSim
+from resloco.sim.world import WorldConfig
+
+CONTROLLERS = ("vanilla-mpc",)
+"""Controllers available in this version (later modules add res-dyn, res-all and the ablations)."""
+ESTIMATORS = ("ground-truth", "kf")
+RECORD_EVERY = 10  # ticks (100 Hz traces)
+
+
+@dataclass(frozen=True)
+class EpisodeConfig:
+    world: WorldConfig = field(default_factory=WorldConfig)
+    cmd: tuple[float, float, float] = (0.5, 0.0, 0.0)
+    """Command [v_x, v_y, ω_z] in the yaw-aligned frame (m/s, m/s, rad/s)."""
+    duration: float = 10.0
+    seed: int = 0
+    init_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    init_dz: float = 0.0
+
+
+def check_controller(name: str) -> str:
+    if name not in CONTROLLERS:
+        raise ValueError(f"controller {name!r} is not available; allowed: {', '.join(CONTROLLERS)}")
+    return name
+
+
+def check_estimator(name: str) -> str:
+    if name not in ESTIMATORS:
+        raise ValueError(f"estimator {name!r} is not known; allowed: {', '.join(ESTIMATORS)}")
+    return name
+
+
+class Estimator:
+    """Ground truth, or the linear KF (IMU orientation + gyro, KF position/velocity)."""
+
+    def __init__(self, kind: str, sim: BatchSim, gait):
+        self.kind = check_estimator(kind)
+        self.sim, self.gait = sim, gait
+        self.kf = None
+        if kind == "kf":
+            from resloco.estimation.kalman import LinearKF
+
+            self.kf = LinearKF(sim.num_envs, dt=sim.dt)
+
+    def truth(self) -> RobotState:
+        s = self.sim
+        return RobotState.from_mujoco(s.qpos, s.qvel, s.leg_bias)
+
+    def reset(self) -> None:
+        if self.kf is not None:
+            st = self.truth()
+            feet = st.p_w[:, None] + np.einsum("nij,nlj->nli", st.R_wb, go1.foot_position_b(st.q.reshape(-1, 4, 3)))
+            self.kf.reset(st.p_w, st.v_w, feet)
+
+    def state(self) -> RobotState:
+        if self.kf is None:
+            return self.truth()
+        s = self.sim
+        R = matrix_from_quat(s.imu[:, 9:13])
+        gyro, acc = s.imu[:, 3:6], s.imu[:, 0:3]
+        q, qd = s.qpos[:, 7:], s.qvel[:, 6:]
+        p, v = self.kf.update(R, gyro, acc, q, qd, self.gait.stance.astype(float))
+        return RobotState(p_w=p.copy(), R_wb=R, rpy=rpy_from_matrix(R), v_w=v.copy(), omega_b=gyro.copy(),
+                          q=q.copy(), qd=qd.copy(), leg_bias=s.leg_bias.copy())
+
+
+def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
+                 ctrl_cfg: ControllerConfig = ControllerConfig(), estimator: str = "ground-truth",
+                 record: bool = True, progress: bool = False) -> list[dict]:
+    """Run all episodes as one batch (same duration: the longest; shorter ones stop early).
+    Returns one result dict per episode: ``summary`` (DESIGN §5 keys) and ``trace`` (arrays) if recorded."""
+    check_controller(controller)
+    N = len(episodes)
+    sim = BatchSim([e.world for e in episodes])
+    sim.reset(rpy=[e.init_rpy for e in episodes], dz=[e.init_dz for e in episodes])
+    ctl = Controller(N, ctrl_cfg)
+    est = Estimator(estimator, sim, ctl.gait)
+    est.reset()
+    ctl.reset(est.state() if estimator == "ground-truth" else est.truth())
+    cmd_full = np.array([e.cmd for e in episodes], dtype=float)
+    dur = np.array([e.duration for e in episodes])
+    n_ticks = int(round(dur.max() / sim.dt))
+    alive = np.ones(N, dtype=bool)
+    fall_time = np.full(N, np.nan)
+    keys = ("t", "p", "rpy", "v_h", "omega", "cmd", "stance", "phase", "foothold", "heuristic", "u", "tau",
+            "f_res", "v_est", "qpos", "feet")
+    tr: dict[str, list] = {k: [] for k in keys}
+    terrains = [e.world.terrain for e in episodes]
+    wall0 = time.perf_counter()
+    it = range(n_ticks)
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc="simulating", unit="ms", mininterval=1.0)
+    for k in it:
+        t = k * sim.dt
+        cmd = cmd_full * min(1.0, t / 0.5)
+        st = est.state()
+        tau = ctl.step(st, cmd)
+        sim.step(tau, active=alive)
+        if k % RECORD_EVERY == 0:
+            truth = est.truth() if estimator != "ground-truth" else st
+            fallen = _fallen(sim, truth, terrains)
+            newly = fallen & alive
+            fall_time[newly] = t
+            alive &= ~fallen
+            alive &= t < dur
+            if record:
+                Rz = yaw_rotation(truth.rpy[:, 2])
+                v_h = np.einsum("nji,nj->ni", Rz, truth.v_w)
+                for key, val in (("t", np.full(N, t)), ("p", truth.p_w), ("rpy", truth.rpy), ("v_h", v_h),
+                                 ("omega", truth.omega_b), ("cmd", cmd), ("stance", ctl.gait.stance),
+                                 ("phase", ctl.gait.phase), ("foothold", ctl.foothold_w),
+                                 ("heuristic", ctl.heuristic_w), ("u", ctl.u_w), ("tau", tau),
+                                 ("f_res", ctl.f_res), ("v_est", st.v_w), ("qpos", sim.qpos),
+                                 ("feet", ctl.feet_w)):
+                    tr[key].append(np.array(val, copy=True))
+            if not alive.any():
+                break
+    wall = time.perf_counter() - wall0
+    sim_time = (k + 1) * sim.dt
+    stats = ctl.mpc.stats
+    results = []
+    trace = {key: np.stack(v, axis=1) for key, v in tr.items()} if record and tr["t"] else None
+    for i, e in enumerate(episodes):
+        res = {"summary": None, "trace": None}
+        tr_i = {key: v[i] for key, v in trace.items()} if trace is not None else None
+        summary = {
+            "controller": controller, "estimator": estimator, "seed": e.seed,
+            "success": bool(np.isnan(fall_time[i])),
+            "fall_time": None if np.isnan(fall_time[i]) else float(fall_time[i]),
+            "mpc_solve_ms": float(np.median(stats.solve_s) * 1e3) if stats.solve_s else None,
+            "mpc_build_ms": float(np.median(stats.build_s) * 1e3) if stats.build_s else None,
+            "mpc_failures": int(stats.failures),
+            "realtime_factor": float(sim_time * N / wall),
+        }
+        if tr_i is not None:
+            summary.update(_tracking_metrics(tr_i, fall_time[i], e.duration))
+        res["summary"], res["trace"] = summary, tr_i
+        results.append(res)
+    return results
+
+
+def _fallen(sim: BatchSim, st: RobotState, terrains) -> np.ndarray:
+    ground = np.array([tc.height_at(np.array([p[0]]), np.array([p[1]]))[0] for tc, p in zip(terrains, st.p_w)])
+    low = st.p_w[:, 2] - ground < 0.5 * go1.NOMINAL_HEIGHT
+    tilt = (np.abs(st.rpy[:, 0]) > 1.0) | (np.abs(st.rpy[:, 1]) > 1.0)
+    return low | tilt | sim.bad_contact()
+
+
+def _tracking_metrics(tr: dict, fall_time: float, duration: float) -> dict:
+    t = tr["t"]
+    end = fall_time if not np.isnan(fall_time) else duration
+    sel = (t >= 1.0) & (t < end)
+    if not sel.any():
+        return {"rms_vel_error": None, "rms_roll": None, "rms_pitch": None, "est_vel_error": None}
+    e = np.c_[tr["v_h"][sel, :2] - tr["cmd"][sel, :2], tr["omega"][sel, 2] - tr["cmd"][sel, 2]]
+    ev = tr["v_est"][sel] - _world_vel(tr, sel)
+    return {
+        "rms_vel_error": float(np.sqrt((e**2).sum(axis=1).mean())),
+        "mean_vel_error": [float(v) for v in e.mean(axis=0)],
+        "rms_roll": float(np.sqrt((tr["rpy"][sel, 0] ** 2).mean())),
+        "rms_pitch": float(np.sqrt((tr["rpy"][sel, 1] ** 2).mean())),
+        "est_vel_error": float(np.sqrt((ev**2).sum(axis=1).mean())),
+        "distance": float(np.linalg.norm(tr["p"][sel][-1, :2] - tr["p"][sel][0, :2])),
+    }
+
+
+def _world_vel(tr: dict, sel: np.ndarray) -> np.ndarray:
+    Rz = yaw_rotation(tr["rpy"][sel, 2])
+    return np.einsum("nij,nj->ni", Rz, tr["v_h"][sel])
