@@ -55,6 +55,12 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--duration", type=float, default=6.0)
     d.add_argument("--no-video", action="store_true")
 
+    x = sub.add_parser("experiment", help="named, seeded experiments: nominal")
+    x.add_argument("name", help="nominal")
+    x.add_argument("--out", default=None)
+    x.add_argument("--seeds", type=int, default=20)
+    x.add_argument("--duration", type=float, default=10.0)
+
     b = sub.add_parser("bench", help="speed figures, each beside a baseline measured in the same run")
     b.add_argument("what", nargs="?", default="control", choices=["control"])
     b.add_argument("--json", default=None)
@@ -108,6 +114,20 @@ def cmd_demo(a) -> int:
     return 0
 
 
+EXPERIMENTS = ("nominal",)
+
+
+def cmd_experiment(a) -> int:
+    if a.name not in EXPERIMENTS:
+        raise ValueError(f"experiment {a.name!r} is not known; allowed: {', '.join(EXPERIMENTS)}")
+    if a.seeds < 1:
+        raise ValueError(f"--seeds {a.seeds} must be >= 1")
+    from resloco.experiments.nominal import nominal_experiment
+
+    nominal_experiment(a.out or f"runs/{a.name}", duration=_positive(str(a.duration), "--duration"), seeds=a.seeds)
+    return 0
+
+
 def cmd_bench(a) -> int:
     from resloco.benchmarks import bench_control
 
@@ -126,7 +146,7 @@ def cmd_bench(a) -> int:
 def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
     try:
-        return {"run": cmd_run, "demo": cmd_demo, "bench": cmd_bench}[a.command](a)
+        return {"run": cmd_run, "demo": cmd_demo, "bench": cmd_bench, "experiment": cmd_experiment}[a.command](a)
     except ValueError as e:
         print(f"resloco {a.command}: error: {e}", file=sys.stderr)
         return 2

@@ -10,7 +10,9 @@ stance legs of each step are decision variables. Condensing X = X_free + G U giv
     min ½ Uᵀ [2(GᵀQ̄G + R̄)] U + [2 GᵀQ̄ (X_free − X_ref)]ᵀ U
     s.t. |f_x|, |f_y| ≤ μ f_z (pyramid, 4 rows per force), f_min ≤ f_z ≤ f_max.
 
-Cost: Σ_k (x_k − x*_k)ᵀ diag(w_p, w_φ, w_v, w_ω) (x_k − x*_k) + w_u ‖u_k‖².
+Cost: Σ_k (x_k − x*_k)ᵀ diag(w_p, w_φ, w_v, w_ω) (x_k − x*_k) + w_u ‖u_k − ū_k‖², with ū_k the
+gravity-compensating share m·g/n_k on each of the n_k stance feet (a refinement of the paper's w_u‖u‖²:
+with w_u‖u‖² the optimum lets the body sag by the force it saves, 5-17 % of m·g here).
 """
 
 from __future__ import annotations
@@ -125,7 +127,13 @@ class ConvexMPC:
             L3 = (3 * ls[:, None] + np.arange(3)).ravel()
             S4sub = 2.0 * self.S4[:, J3[:, None], J3[None, :]]
             first = np.flatnonzero(js == 0)
-            pat = (nf, first, ls[first], S4sub, L3[:, None], L3[None, :], 12 * J3 + L3, self._constraints(nf))
+            # regularise towards the gravity-compensating share, m·g / (#stance legs), not towards 0
+            counts = contact.sum(axis=1)[js]
+            u_nom = np.zeros((nf, 3))
+            u_nom[:, 2] = self.mass * 9.81 / counts
+            f_nom = -2.0 * self.cfg.w_u * u_nom.ravel()
+            pat = (nf, first, ls[first], S4sub, L3[:, None], L3[None, :], 12 * J3 + L3, f_nom,
+                   self._constraints(nf))
             self._pattern_cache[key] = pat
         return pat
 
@@ -209,10 +217,10 @@ class ConvexMPC:
             if pat is None:
                 out[n] = 0.0
                 continue
-            nf, first_rows, first_legs, S4sub, Lr, Lc, fidx, cons = pat
+            nf, first_rows, first_legs, S4sub, Lr, Lc, fidx, f_nom, cons = pat
             Hqp = np.einsum("tij,tij->ij", S4sub, P[n][:, Lr, Lc])
             Hqp.flat[:: 3 * nf + 1] += 2.0 * cfg.w_u
-            fqp = f_full[n, fidx]
+            fqp = f_full[n, fidx] + f_nom
             A, lb, ub, lA, uA = cons
             warm = self._warm[n] if (cfg.warm_start and self._warm_key[n] == key) else None
             t2 = time.perf_counter()

@@ -24,7 +24,6 @@ import numpy as np
 
 from resloco.robots import go1
 
-_EPS = 1e-6  # finite-difference step for dT/dq (rad)
 _CALF_DROP = np.array([0.0, 0.0, -go1.THIGH_LENGTH])  # calf joint in the thigh frame
 
 
@@ -60,9 +59,8 @@ def _leg_params() -> dict:
 
 
 def _roty(s, c, v):
-    """Ry(theta) v for per-leg constant vectors v (4, 3); s, c: (N, 4, K). Returns (N, 4, K, 3)."""
-    vx, vy, vz = v[:, None, 0], v[:, None, 1], v[:, None, 2]
-    return np.stack([c * vx + s * vz, np.broadcast_to(vy, s.shape), c * vz - s * vx], -1)
+    """Ry(theta) v for per-leg constant vectors v (4, 3); s, c: (K, 4). Returns (K, 4, 3)."""
+    return np.stack([c * v[:, 0] + s * v[:, 2], np.broadcast_to(v[:, 1], s.shape), c * v[:, 2] - s * v[:, 0]], -1)
 
 
 def _xcross(r):
@@ -75,56 +73,88 @@ def _ycross(r):
     return np.stack([r[..., 2], np.zeros_like(r[..., 0]), -r[..., 0]], -1)
 
 
+def _features(q1, q12):
+    """Trigonometric features phi = (1, sin q1, cos q1, sin q12, cos q12). Shape: (..., 5)."""
+    return np.stack([np.ones_like(q1), np.sin(q1), np.cos(q1), np.sin(q12), np.cos(q12)], -1)
+
+
+def _reference_rows(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Leg "Jacobian rows" in the hip frame h (rotated by q0), for K samples of (q1, q2) of all legs.
+
+    Rows 0-8: sqrt(m_k) J_v of the link CoMs (hip, thigh, calf); rows 9-17: L_k^T J_w in link axes
+    (I_k = L_k L_k^T), so M = G^T G and T = |G qd|^2 / 2; rows 18-20: foot Jacobian. q1, q2: (K, 4).
+    Returns Shape: (K, 4, 21, 3). Every entry is linear in ``_features`` (used to fit a constant basis)."""
+    p = _leg_params()
+    sm, lt, com, d = np.sqrt(p["mass"]), p["lt"], p["com"], p["thigh_pos"]
+    s1, c1, s12, c12 = np.sin(q1), np.cos(q1), np.sin(q1 + q2), np.cos(q1 + q2)
+    at, ac = _roty(s1, c1, com[:, 1]), _roty(s12, c12, com[:, 2])  # CoM - joint, thigh / calf
+    o2 = d + np.stack([-go1.THIGH_LENGTH * s1, np.zeros_like(s1), -go1.THIGH_LENGTH * c1], -1)
+    G = np.zeros(q1.shape + (21, 3))
+    G[..., 0:3, 0] = sm[:, 0, None] * _xcross(com[:, 0])
+    G[..., 3:6, 0] = sm[:, 1, None] * _xcross(d + at)
+    G[..., 3:6, 1] = sm[:, 1, None] * _ycross(at)
+    G[..., 6:9, 0] = sm[:, 2, None] * _xcross(o2 + ac)
+    G[..., 6:9, 1] = sm[:, 2, None] * _ycross(o2 + ac - d)
+    G[..., 6:9, 2] = sm[:, 2, None] * _ycross(ac)
+    G[..., 9:12, 0] = lt[:, 0, :, 0]  # hip spins about x
+    G[..., 12:15, 0] = c1[..., None] * lt[:, 1, :, 0] + s1[..., None] * lt[:, 1, :, 2]  # Ry(q1)^T x_hat
+    G[..., 12:15, 1] = lt[:, 1, :, 1]
+    G[..., 15:18, 0] = c12[..., None] * lt[:, 2, :, 0] + s12[..., None] * lt[:, 2, :, 2]
+    G[..., 15:18, 1] = lt[:, 2, :, 1]
+    G[..., 15:18, 2] = lt[:, 2, :, 1]
+    q = np.stack([np.zeros_like(q1), q1, q2], -1)
+    G[..., 18:21, :] = go1.foot_jacobian_b(q)  # at q0 = 0 the trunk frame is frame h
+    return G
+
+
 class LegDynamics:
-    """Analytic fixed-base dynamics of the four Go1 legs, batched. Frame ``h``: hip joint, rotated by q0.
+    """Analytic fixed-base dynamics of the four Go1 legs, batched, via a constant trigonometric basis.
 
-    ``terms(q, qd, g_b)`` returns ``M`` (N, 4, 3, 3) incl. armature, ``C^T qd`` (N, 4, 3) and the gravity
-    torques ``g`` (N, 4, 3) for a trunk-frame gravity vector ``g_b`` (N, 3)."""
+    All rows of :func:`_reference_rows` are linear in phi(q) = (1, s1, c1, s12, c12), so with a basis B fitted
+    once: ``M = sum_fg phi_f phi_g A_fg`` (+ armature), ``T = phi^T a(qd) phi / 2`` and the exact
+    ``C^T qd = dT/dq = dphi/dq^T a phi``; gravity and the foot Jacobian are linear in phi. Gravity acts in
+    the abduction-rotated frame h, so q0 only enters through ``g_h = Rx(q0)^T g_b``.
+    """
 
-    def __init__(self, num_envs: int):
+    def __init__(self):
         p = _leg_params()
-        self.p = p
-        self._sm = np.sqrt(p["mass"])  # (4, 3)
-        # G stacks sqrt(m) J_v (rows 0-8) and L^T J_w (rows 9-17) per link: M = G^T G, T = |G qd|^2 / 2.
-        G = np.zeros((num_envs, 4, 3, 18, 3))
-        G[..., 0:3, 0] = (self._sm[:, 0, None] * _xcross(p["com"][:, 0]))[:, None]  # hip link, constant
-        G[..., 9:12, 0] = p["lt"][:, 0, :, 0][:, None]
-        G[..., 12:15, 1] = p["lt"][:, 1, :, 1][:, None]
-        G[..., 15:18, 1] = p["lt"][:, 2, :, 1][:, None]
-        G[..., 15:18, 2] = p["lt"][:, 2, :, 1][:, None]
-        self._G = G
+        self.damping = p["damping"]
+        rng = np.random.default_rng(0)
+        q1, q2 = rng.uniform(-3, 3, (16, 4)), rng.uniform(-3, 3, (16, 4))
+        phi, rows = _features(q1, q1 + q2), _reference_rows(q1, q2).reshape(16, 4, 63)
+        basis = np.stack([np.linalg.lstsq(phi[:, i], rows[:, i], rcond=None)[0] for i in range(4)])
+        fit = np.einsum("kif,ifr->kir", phi, basis)
+        assert np.abs(fit - rows).max() < 1e-10, "leg rows are not linear in the features"
+        B = basis.reshape(4, 5, 21, 3)
+        A = np.einsum("lfri,lgrj->lfgij", B[:, :, :18], B[:, :, :18])  # G_f^T G_g
+        A[:, 0, 0] += p["armature"][:, :, None] * np.eye(3)
+        self._A = A.reshape(4, 25, 9)  # M = phiphi @ A
+        self._Aq = np.ascontiguousarray(A.transpose(0, 3, 4, 1, 2).reshape(4, 9, 25))  # a = qdqd @ Aq
+        sqrt_m = np.sqrt(p["mass"])[:, None, :, None, None]  # (4, 1, 3, 1, 1)
+        lin = (B[:, :, :9].reshape(4, 5, 3, 3, 3) * sqrt_m).reshape(4, 5, 9, 3)  # m_k J_v,k rows
+        self._Bg = np.ascontiguousarray(lin.transpose(0, 2, 1, 3).reshape(4, 9, 15))
+        self._Bj = np.ascontiguousarray(B[:, :, 18:].reshape(4, 5, 9))
 
     def terms(self, q: np.ndarray, qd: np.ndarray, g_b: np.ndarray):
-        """q, qd: (N, 4, 3); g_b: (N, 3). Returns (M (N,4,3,3), Ctqd (N,4,3), grav (N,4,3))."""
-        p, sm, G = self.p, self._sm, self._G
-        a1 = q[..., 1, None] + np.array([0.0, _EPS, 0.0])  # configs: nominal, +eps q1, +eps q2
-        a12 = a1 + q[..., 2, None] + np.array([0.0, 0.0, _EPS])
-        s1, c1, s12, c12 = np.sin(a1), np.cos(a1), np.sin(a12), np.cos(a12)
-        d = p["thigh_pos"][:, None]  # (4, 1, 3)
-        at = _roty(s1, c1, p["com"][:, 1])  # thigh CoM - thigh joint
-        ac = _roty(s12, c12, p["com"][:, 2])  # calf CoM - calf joint
-        o2 = d + np.stack([-go1.THIGH_LENGTH * s1, np.zeros_like(s1), -go1.THIGH_LENGTH * c1], -1)
-        ct, cc = d + at, o2 + ac
-        G[..., 3:6, 0] = sm[:, 1, None, None] * _xcross(ct)
-        G[..., 3:6, 1] = sm[:, 1, None, None] * _ycross(at)
-        G[..., 6:9, 0] = sm[:, 2, None, None] * _xcross(cc)
-        G[..., 6:9, 1] = sm[:, 2, None, None] * _ycross(cc - d)
-        G[..., 6:9, 2] = sm[:, 2, None, None] * _ycross(ac)
-        lt1, lt2 = p["lt"][:, 1, None], p["lt"][:, 2, None]  # (4, 1, 3, 3)
-        G[..., 12:15, 0] = c1[..., None] * lt1[..., 0] + s1[..., None] * lt1[..., 2]
-        G[..., 15:18, 0] = c12[..., None] * lt2[..., 0] + s12[..., None] * lt2[..., 2]
-        G0 = G[:, :, 0]
-        M = np.swapaxes(G0, -1, -2) @ G0 + p["armature"][..., None] * np.eye(3)
-        energy = 0.5 * ((G @ qd[:, :, None, :, None])[..., 0] ** 2).sum(-1)  # (N, 4, 3 configs)
-        ctqd = np.zeros(q.shape)
-        ctqd[..., 1:] = (energy[..., 1:] - energy[..., :1]) / _EPS
-        # gravity torques -sum m J_v^T g_h with g_h = Rx(q0)^T g_b
+        """q, qd: (N, 4, 3); g_b: trunk-frame gravity (N, 3). Returns M (N, 4, 3, 3) incl. armature,
+        C^T qd (N, 4, 3), gravity torques (N, 4, 3) and the hip-frame foot Jacobian J_h (N, 4, 3, 3)."""
+        n = q.shape[0]
+        q1, q12 = q[..., 1], q[..., 1] + q[..., 2]
+        phi = _features(q1, q12)  # (N, 4, 5)
+        phi_l = phi.transpose(1, 0, 2)  # (4, N, 5): per-leg GEMMs below
+        M = (((phi_l[:, :, :, None] * phi_l[:, :, None, :]).reshape(4, n, 25)) @ self._A).transpose(1, 0, 2)
+        qq = (qd[..., :, None] * qd[..., None, :]).reshape(n, 4, 9).transpose(1, 0, 2)
+        u = ((qq @ self._Aq).transpose(1, 0, 2).reshape(n, 4, 5, 5) * phi[..., None, :]).sum(-1)  # a phi
+        s1, c1, s12, c12 = phi[..., 1], phi[..., 2], phi[..., 3], phi[..., 4]
+        d12 = c12 * u[..., 3] - s12 * u[..., 4]
+        ctqd = np.stack([np.zeros_like(s1), c1 * u[..., 1] - s1 * u[..., 2] + d12, d12], -1)
         s0, c0 = np.sin(q[..., 0]), np.cos(q[..., 0])
         gy, gz = g_b[:, None, 1], g_b[:, None, 2]
         g_h = np.stack([np.broadcast_to(g_b[:, None, 0], s0.shape), c0 * gy + s0 * gz, c0 * gz - s0 * gy], -1)
-        sg = (sm[..., None] * g_h[:, :, None, :]).reshape(q.shape[0], 4, 9)  # sqrt(m_k) g_h per link
-        grav = -(np.swapaxes(G0[..., 0:9, :], -1, -2) @ sg[..., None])[..., 0]
-        return M, ctqd, grav
+        g_l = np.tile(g_h.transpose(1, 0, 2), 3)  # (4, N, 9): g_h for each link
+        grav = -((g_l @ self._Bg).transpose(1, 0, 2).reshape(n, 4, 5, 3) * phi[..., None]).sum(-2)
+        J_h = (phi_l @ self._Bj).transpose(1, 0, 2).reshape(n, 4, 3, 3)
+        return M.reshape(n, 4, 3, 3), ctqd, grav, J_h
 
 
 class MomentumContactDetector:
@@ -154,7 +184,7 @@ class MomentumContactDetector:
         self.num_envs, self.dt, self.gain = num_envs, float(dt), float(gain)
         self.threshold, self.force_width = float(threshold), float(force_width)
         self.plan_weight, self.hysteresis = float(plan_weight), float(hysteresis)
-        self.dyn = LegDynamics(num_envs)
+        self.dyn = LegDynamics()
         self._p0 = np.zeros((num_envs, 4, 3))
         self._integral = np.zeros((num_envs, 4, 3))
         self.tau_ext = np.zeros((num_envs, 4, 3))
@@ -190,23 +220,24 @@ class MomentumContactDetector:
             g_b = (np.swapaxes(R_wb, 1, 2) @ np.array([0.0, 0.0, -9.81]))  # R^T g
         else:
             g_b = -np.asarray(acc_b)
-        M, ctqd, grav = self.dyn.terms(qb, qdb, g_b)
-        mom = (M @ qdb[..., None])[..., 0]
+        M, ctqd, grav, J = self.dyn.terms(qb, qdb, g_b)
+        mom = (M * qdb[..., None, :]).sum(-1)
         if self._fresh.any():
             f = self._fresh
             self._p0[f], self._integral[f], self.tau_ext[f] = mom[f], 0.0, 0.0
             self._fresh[:] = False
-        beta = taub - self.dyn.p["damping"] * qdb + ctqd - grav
+        beta = taub - self.dyn.damping * qdb + ctqd - grav
         self._integral += (beta + self.tau_ext) * dt
         self.tau_ext = self.gain * (mom - self._p0 - self._integral)
-        # f_b = J^-T r via the adjugate: columns j0, j1, j2 of J; J^T f = r
-        J = go1.foot_jacobian_b(qb)
+        # f_h = J_h^-T r via the adjugate (columns j0, j1, j2 of J_h; J_h^T f_h = r), then f_b = Rx(q0) f_h
         a, b = J[..., :, [1, 2, 0]], J[..., :, [2, 0, 1]]
         cof = a[..., [1, 2, 0], :] * b[..., [2, 0, 1], :] - a[..., [2, 0, 1], :] * b[..., [1, 2, 0], :]
         det = (J[..., :, 0] * cof[..., :, 0]).sum(-1)
         det = np.where(np.abs(det) < 1e-6, 1e-6, det)
-        f_b = (cof @ self.tau_ext[..., None])[..., 0] / det[..., None]
-        self.force_w = np.swapaxes(R_wb @ np.swapaxes(f_b, 1, 2), 1, 2)
+        f_h = (cof * self.tau_ext[..., None, :]).sum(-1) / det[..., None]
+        s0, c0 = np.sin(qb[..., 0]), np.cos(qb[..., 0])
+        f_b = np.stack([f_h[..., 0], c0 * f_h[..., 1] - s0 * f_h[..., 2], s0 * f_h[..., 1] + c0 * f_h[..., 2]])
+        self.force_w = np.swapaxes(R_wb @ f_b.transpose(1, 0, 2), 1, 2)  # (N, 4, 3)
         prob = 1.0 / (1.0 + np.exp(-(self.force_w[..., 2] - self.threshold) / self.force_width))
         if planned_contact is not None:
             prob = (1.0 - self.plan_weight) * prob + self.plan_weight * np.asarray(planned_contact, float)

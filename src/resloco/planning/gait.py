@@ -77,9 +77,9 @@ class GaitScheduler:
         if dphi is not None:
             inc = inc + dphi
         self.phase = np.maximum(self.phase + inc, 0.0)
-        switched = self.phase >= 1.0
+        switched = self.phase >= 1.0 - 1e-9  # tolerance: 300 steps of 1/300 must switch on time
         if switched.any():
-            self.phase = np.where(switched, np.minimum(self.phase - 1.0, 0.999), self.phase)
+            self.phase = np.where(switched, np.clip(self.phase - 1.0, 0.0, 0.999), self.phase)
             self.stance = np.where(switched, ~self.stance, self.stance)
         return switched
 
@@ -90,5 +90,5 @@ class GaitScheduler:
             return np.ones((self.num_envs, horizon, 4), dtype=bool)
         t = np.arange(horizon)[None, :, None] * dt  # (1, H, 1)
         # one switch at most: the horizon (0.1 s) is shorter than any segment (0.3 s)
-        flip = t >= self.time_left[:, None, :]
+        flip = t >= self.time_left[:, None, :] - 1e-9
         return np.where(flip, ~self.stance[:, None, :], self.stance[:, None, :])

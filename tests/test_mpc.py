@@ -1,0 +1,132 @@
+import numpy as np
+import pytest
+
+from resloco.control import qp
+from resloco.control.mpc import ConvexMPC, MPCConfig
+from resloco.robots import go1
+
+FEET = np.array([[0.19, 0.13, 0.0], [0.19, -0.13, 0.0], [-0.19, 0.13, 0.0], [-0.19, -0.13, 0.0]])
+
+
+def _standing(contact_legs=(True, True, True, True), x_perturb=None, cfg=MPCConfig(), f_res=None):
+    mass, inertia, _ = go1.default_inertia()
+    mpc = ConvexMPC(1, mass, inertia, cfg)
+    H = cfg.horizon
+    x0 = np.zeros((1, 12))
+    x0[0, 2] = 0.28
+    if x_perturb is not None:
+        x0[0] += x_perturb
+    x_ref = np.zeros((1, H, 12))
+    x_ref[..., 2] = 0.28
+    contact = np.broadcast_to(np.array(contact_legs), (1, H, 4)).copy()
+    u = mpc.solve(x0, x_ref, FEET[None], contact, f_res)
+    return mpc, u[0], mass
+
+
+def test_standing_forces_sum_to_weight_and_respect_pyramid():
+    mpc, u, mass = _standing()
+    assert u[:, 2].sum() == pytest.approx(mass * 9.81, rel=0.02)
+    mu = mpc.cfg.mu
+    assert np.all(np.abs(u[:, :2]) <= mu * u[:, 2:3] + 1e-6)
+    assert np.all(u[:, 2] >= -1e-9)
+    np.testing.assert_allclose(u[:, 2], u[:, 2].mean(), rtol=0.1)  # symmetric stance: equal shares
+
+
+def test_swing_legs_get_zero_force_and_trot_pair_carries_weight():
+    _, u, mass = _standing((True, False, False, True))
+    np.testing.assert_allclose(u[[1, 2]], 0.0)
+    assert u[[0, 3], 2].sum() == pytest.approx(mass * 9.81, rel=0.03)
+
+
+def test_pyramid_binds_when_lateral_push_is_large():
+    cfg = MPCConfig(mu=0.2)
+    push = np.zeros(12)
+    push[7] = 3.0  # large lateral velocity error
+    mpc, u, _ = _standing(x_perturb=push, cfg=cfg)
+    assert np.all(np.abs(u[:, 1]) <= 0.2 * u[:, 2] + 1e-6)
+    assert np.any(np.isclose(np.abs(u[:, 1]), 0.2 * u[:, 2], rtol=1e-3))
+
+
+def test_residual_term_changes_forces_like_an_external_force():
+    f_res = np.zeros((1, 12))
+    f_res[0, 8] = -2.0  # an unmodelled downward acceleration of 2 m/s²
+    _, u, mass = _standing(f_res=f_res)
+    assert u[:, 2].sum() == pytest.approx(mass * (9.81 + 2.0), rel=0.02)
+
+
+def _brute_force_qp(mpc, x0, x_ref, feet, contact, f_res):
+    """Reference condensing: simulate the linear model column by column to build G explicitly."""
+    cfg = mpc.cfg
+    H, dt = cfg.horizon, cfg.dt
+    B, AcB, Mphi = mpc.input_matrices(x0, feet)
+    Ac = np.zeros((12, 12))
+    Ac[0:3, 6:9] = np.eye(3)
+    Ac[3:6, 9:12] = Mphi[0]
+    A = np.eye(12) + dt * Ac
+    d = dt * (np.r_[np.zeros(6), [0, 0, -9.81], np.zeros(3)] + f_res[0])
+    js, ls = np.nonzero(contact[0])
+    cols = [(j, leg, c) for j, leg in zip(js, ls) for c in range(3)]
+    xs, x = [], x0[0].copy()
+    for k in range(H):
+        x = A @ x + d
+        xs.append(x)
+    X_free = np.concatenate(xs)
+    G = np.zeros((12 * H, len(cols)))
+    for ci, (j, leg, c) in enumerate(cols):
+        x = np.zeros(12)
+        for k in range(H):
+            x = A @ x + (dt * B[0][:, 3 * leg + c] if k == j else 0.0)
+            G[12 * k:12 * k + 12, ci] = x
+    Q = np.tile(cfg.state_weights(), H)
+    Hqp = 2 * (G.T @ (Q[:, None] * G) + cfg.w_u * np.eye(len(cols)))
+    counts = contact[0].sum(axis=1)[js]
+    u_nom = np.zeros((len(js), 3))
+    u_nom[:, 2] = mpc.mass * 9.81 / counts
+    f = 2 * G.T @ (Q * (X_free - x_ref[0].ravel())) - 2 * cfg.w_u * u_nom.ravel()
+    return Hqp, f, js
+
+
+def test_structured_condensing_matches_brute_force():
+    rng = np.random.default_rng(0)
+    mass, inertia, _ = go1.default_inertia()
+    mpc = ConvexMPC(1, mass, inertia, MPCConfig(warm_start=False))
+    x0 = np.zeros((1, 12))
+    x0[0, 2] = 0.28
+    x0[0] += rng.normal(0, 0.05, 12)
+    x_ref = np.zeros((1, 10, 12))
+    x_ref[..., 2] = 0.3
+    x_ref[..., 6] = 0.5
+    contact = np.zeros((1, 10, 4), bool)
+    contact[0, :4, [0, 3]] = True
+    contact[0, 4:, [1, 2]] = True
+    feet = FEET[None] + rng.normal(0, 0.02, (1, 4, 3))
+    f_res = rng.normal(0, 0.5, (1, 12))
+    Hbf, fbf, js = _brute_force_qp(mpc, x0, x_ref, feet, contact, f_res)
+    captured = {}
+    orig = qp.solve
+
+    def spy(name, H, f, *rest):
+        captured["H"], captured["f"] = H, f
+        return orig(name, H, f, *rest)
+
+    qp.solve = spy
+    try:
+        mpc.solve(x0, x_ref, feet, contact, f_res)
+    finally:
+        qp.solve = orig
+    np.testing.assert_allclose(captured["H"], Hbf, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(captured["f"], fbf, rtol=1e-9, atol=1e-10)
+
+
+@pytest.mark.parametrize("solver", ["proxsuite", "osqp"])
+def test_solvers_agree(solver):
+    _, u_daqp, _ = _standing()
+    _, u_other, _ = _standing(cfg=MPCConfig(solver=solver))
+    np.testing.assert_allclose(u_other, u_daqp, atol=0.05)
+
+
+def test_bad_config_rejected():
+    with pytest.raises(ValueError, match="cvxopt"):
+        MPCConfig(solver="cvxopt")
+    with pytest.raises(ValueError, match="mu"):
+        MPCConfig(mu=0.0)

@@ -1,0 +1,84 @@
+import numpy as np
+import pytest
+
+from resloco.control.swing import swing_reference
+from resloco.planning.footstep import FootstepConfig, plan_footholds
+from resloco.planning.gait import GaitConfig, GaitScheduler
+
+
+def test_trot_phases_alternate_diagonals():
+    g = GaitScheduler(1, GaitConfig("trot", 0.3, 0.3))
+    assert g.stance[0].tolist() == [True, False, False, True]
+    for _ in range(300):
+        g.step(0.001)
+    assert g.stance[0].tolist() == [False, True, True, False]
+    assert np.all(g.phase < 0.01)
+
+
+def test_phase_residual_advances_the_leg():
+    a, b = GaitScheduler(1), GaitScheduler(1)
+    a.step(0.01)
+    b.step(0.01, dphi=np.array([[0.1, 0, 0, 0]]))
+    assert b.phase[0, 0] == pytest.approx(a.phase[0, 0] + 0.1)
+    assert b.phase[0, 1] == pytest.approx(a.phase[0, 1])
+
+
+def test_contact_plan_switches_when_segment_ends():
+    g = GaitScheduler(1)
+    for _ in range(250):  # 50 ms of stance left for FL/RR
+        g.step(0.001)
+    plan = g.contact_plan(10, 0.01)[0]
+    assert plan.shape == (10, 4)
+    assert plan[:5, 0].all() and not plan[5:, 0].any()
+    assert (~plan[:5, 1]).all() and plan[5:, 1].all()
+    stand = GaitScheduler(2, GaitConfig("stand")).contact_plan(10, 0.01)
+    assert stand.all()
+
+
+def test_unknown_gait_rejected():
+    with pytest.raises(ValueError, match="gallop"):
+        GaitConfig("gallop")
+
+
+def test_swing_end_points_and_velocities():
+    p0 = np.array([[0.0, 0.0, 0.02]])
+    p1 = np.array([[0.2, -0.1, 0.05]])
+    for xy_end in (1.0, 0.7):
+        pos0, vel0 = swing_reference(p0, p1, np.array([0.0]), 0.08, 0.3, xy_end)
+        pos1, vel1 = swing_reference(p0, p1, np.array([1.0]), 0.08, 0.3, xy_end)
+        np.testing.assert_allclose(pos0, p0, atol=1e-12)
+        np.testing.assert_allclose(pos1, p1, atol=1e-12)
+        np.testing.assert_allclose(vel0, 0, atol=1e-12)
+        np.testing.assert_allclose(vel1, 0, atol=1e-12)
+        mid, _ = swing_reference(p0, p1, np.array([0.5]), 0.08, 0.3, xy_end)
+        assert mid[0, 2] == pytest.approx(0.05 + 0.08)
+        # velocity is the time derivative of position
+        s = np.linspace(0.05, 0.95, 19)
+        h = 1e-6
+        pa, _ = swing_reference(p0, p1, s - h, 0.08, 0.3, xy_end)
+        pb, v = swing_reference(p0, p1, s + h, 0.08, 0.3, xy_end)
+        _, v = swing_reference(p0, p1, s, 0.08, 0.3, xy_end)
+        np.testing.assert_allclose(v, (pb - pa) / (2 * h) / 0.3, atol=1e-4)
+
+
+def test_footholds_symmetric_for_symmetric_state():
+    p = plan_footholds(np.array([[0.0, 0.0, 0.3]]), np.zeros(1), np.array([[0.4, 0.0, 0.0]]),
+                       np.array([[0.5, 0.0, 0.0]]), np.full((1, 4), 0.15), 0.3, np.zeros((1, 4)),
+                       FootstepConfig())[0]
+    # left/right mirror: FL <-> FR, RL <-> RR
+    np.testing.assert_allclose(p[0, [0, 2]], p[1, [0, 2]], atol=1e-12)
+    np.testing.assert_allclose(p[0, 1], -p[1, 1], atol=1e-12)
+    np.testing.assert_allclose(p[2, 1], -p[3, 1], atol=1e-12)
+    # Raibert term: v·T/2 ahead of the hip, plus the capture-point feedback k·(v − v_des), plus v_des·t
+    expected_dx = 0.5 * 0.3 * 0.4 + 0.03 * (0.4 - 0.5) + 0.5 * 0.15
+    assert p[0, 0] - 0.1881 == pytest.approx(expected_dx)
+
+
+def test_footstep_residual_is_added():
+    args = (np.array([[0.0, 0.0, 0.3]]), np.zeros(1), np.zeros((1, 3)), np.zeros((1, 3)),
+            np.full((1, 4), 0.15), 0.3, np.zeros((1, 4)))
+    base = plan_footholds(*args)
+    res = np.zeros((1, 4, 3))
+    res[0, 2] = [0.03, -0.02, 0.0]
+    moved = plan_footholds(*args, residual_w=res)
+    np.testing.assert_allclose(moved - base, res, atol=1e-12)
