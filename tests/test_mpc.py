@@ -58,7 +58,8 @@ def _brute_force_qp(mpc, x0, x_ref, feet, contact, f_res):
     """Reference condensing: simulate the linear model column by column to build G explicitly."""
     cfg = mpc.cfg
     H, dt = cfg.horizon, cfg.dt
-    B, AcB, Mphi = mpc.input_matrices(x0, feet)
+    M, Mphi = mpc.input_matrices(x0, feet, x_ref[:, 0, 6:9])
+    B0, D = M[0, 0], M[0, 1]
     Ac = np.zeros((12, 12))
     Ac[0:3, 6:9] = np.eye(3)
     Ac[3:6, 9:12] = Mphi[0]
@@ -75,7 +76,7 @@ def _brute_force_qp(mpc, x0, x_ref, feet, contact, f_res):
     for ci, (j, leg, c) in enumerate(cols):
         x = np.zeros(12)
         for k in range(H):
-            x = A @ x + (dt * B[0][:, 3 * leg + c] if k == j else 0.0)
+            x = A @ x + (dt * (B0 + j * D)[:, 3 * leg + c] if k == j else 0.0)
             G[12 * k:12 * k + 12, ci] = x
     Q = np.tile(cfg.state_weights(), H)
     Hqp = 2 * (G.T @ (Q[:, None] * G) + cfg.w_u * np.eye(len(cols)))

@@ -39,6 +39,8 @@ class ControllerConfig:
     """Trunk-origin height above the mean ground height under the feet (m)."""
     swing_height: float = 0.08
     """Apex of the swing foot above the higher of lift-off / touchdown (m)."""
+    swing_xy_start: float = 0.0
+    """Swing phase at which the foot's horizontal motion starts (lift first)."""
     swing_xy_end: float = 0.7
     """Swing phase at which the foot's horizontal motion is complete."""
     kp_swing: tuple[float, float, float] = (800.0, 800.0, 800.0)
@@ -47,6 +49,8 @@ class ControllerConfig:
     """Cartesian swing damping (N s/m)."""
     dt: float = 0.001
     """Leg-control period (s)."""
+    mpc_period: float = 0.01
+    """MPC update period (s): 100 Hz. Independent of the prediction step ``mpc.dt``."""
     max_position_error: float = 0.02
     """The desired xy position integrates the command; it is kept within this distance of the robot (m)."""
     stance_bias: bool = True
@@ -56,7 +60,7 @@ class ControllerConfig:
 
     @property
     def decimation(self) -> int:
-        return int(round(self.mpc.dt / self.dt))
+        return int(round(self.mpc_period / self.dt))
 
 
 class Controller:
@@ -178,7 +182,7 @@ class Controller:
         lever = np.where(gait.stance[..., None], feet_w, self.foothold_w)
         # desired position: integrates the command, held within max_position_error of the robot
         v_cmd_w = np.einsum("nij,nj->ni", Rz[:, :2, :2], cmd[:, :2])
-        e = self.p_des_xy + v_cmd_w * cfg.mpc.dt - x[:, 0:2]
+        e = self.p_des_xy + v_cmd_w * cfg.mpc_period - x[:, 0:2]
         n = np.linalg.norm(e, axis=1, keepdims=True)
         e *= np.minimum(1.0, cfg.max_position_error / np.maximum(n, 1e-9))
         self.p_des_xy = x[:, 0:2] + e
@@ -196,7 +200,8 @@ class Controller:
         vb = np.einsum("nlij,nlj->nli", J, qdL)
         # swing: Cartesian PD on the foot relative to the trunk, trunk frame
         p_des_w, v_des_w = swing_reference(self.liftoff_w, self.foothold_w, gait.phase, cfg.swing_height,
-                                           cfg.gait.t_swing, cfg.swing_xy_end)
+                                           cfg.gait.t_swing, cfg.swing_xy_end,
+                                           cfg.swing_xy_start)
         p_des_b = np.einsum("nij,nlj->nli", Rt, p_des_w - state.p_w[:, None, :])
         v_des_b = np.einsum("nij,nlj->nli", Rt, v_des_w - state.v_w[:, None, :]) - np.cross(
             state.omega_b[:, None, :], p_des_b)

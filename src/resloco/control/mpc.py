@@ -95,8 +95,12 @@ class ConvexMPC:
         lag = (k[:, None] - k[None, :]).astype(float)  # (H, H): row k (x_{k+1}), column j (u_j)
         self.a = cfg.dt * (lag >= 0)
         self.b = cfg.dt**2 * np.maximum(lag, 0.0)
-        a, b = self.a, self.b
-        self.S4 = np.stack([a.T @ a, a.T @ b, b.T @ a, b.T @ b])  # pairs with P = [BB, BA, AB, AA]
+        # G[k, j] = Σ_t C_t[k, j] M_t with C = [a, a·j, b, b·j] and M = [B₀, D, A_c B₀, A_c D], where
+        # B_j = B₀ + j·D carries the lever arms about the CoM predicted at step j (see input_matrices)
+        j = k[None, :].astype(float)
+        C = np.stack([self.a, self.a * j, self.b, self.b * j])
+        self.C = C
+        self.S = np.einsum("tkj,ukl->tujl", C, C).reshape(16, H, H)  # S[t,u] = C_tᵀ C_u
         self.last_u = np.zeros((num_envs, 4, 3))
         self.last_u[..., 2] = mass * 9.81 / 4
         self._warm: list = [None] * num_envs
@@ -125,7 +129,7 @@ class ConvexMPC:
                 return None
             J3 = np.repeat(js, 3)
             L3 = (3 * ls[:, None] + np.arange(3)).ravel()
-            S4sub = 2.0 * self.S4[:, J3[:, None], J3[None, :]]
+            S4sub = 2.0 * self.S[:, J3[:, None], J3[None, :]]
             first = np.flatnonzero(js == 0)
             # regularise towards the gravity-compensating share, m·g / (#stance legs), not towards 0
             counts = contact.sum(axis=1)[js]
@@ -151,24 +155,26 @@ class ConvexMPC:
             self._cons_cache[nf] = (A, lb, ub, lA, uA)
         return self._cons_cache[nf]
 
-    def input_matrices(self, x0: np.ndarray, feet_w: np.ndarray):
-        """B and A_c·B for all four legs, lever arms about the current CoM, held over the horizon.
-        x0 (N, 12); feet_w (N, 4, 3). Returns B (N, 12, 12), AcB (N, 12, 12), M(φ₀) (N, 3, 3);
-        the columns of B are (leg, xyz) in leg order."""
+    def input_matrices(self, x0: np.ndarray, feet_w: np.ndarray, v_ref_w: np.ndarray):
+        """Input matrices for all four legs. x0 (N, 12); feet_w (N, 4, 3); v_ref_w (N, 3).
+
+        The lever arms are taken about the CoM predicted along the reference, r_j = p_f − (p₀ + j·dt·v*),
+        so B_j = B₀ + j·D with D = −dt·[0; I⁻¹Rᵀ[v*]×] (the same block for every leg).
+        Returns M (N, 4, 12, 12) = [B₀, D, A_c B₀, A_c D] and M(φ₀) (N, 3, 3); the columns of each
+        matrix are (leg, xyz) in leg order."""
         N = x0.shape[0]
         R = rotation_from_rpy(x0[:, 3:6])
         r = feet_w - x0[:, None, 0:3]  # (N, 4, 3)
         # ω̇_b = I⁻¹ Rᵀ (r × u) = I⁻¹ Rᵀ [r]× u
         IR = self.inertia_inv @ np.swapaxes(R, 1, 2)  # (N, 3, 3)
-        B = np.zeros((N, 12, 4, 3))
-        B[:, 6:9] = (np.eye(3) / self.mass)[None, :, None, :]
-        B[:, 9:12] = np.einsum("nik,nlkc->nilc", IR, skew(r))
-        B = B.reshape(N, 12, 12)
+        M = np.zeros((N, 4, 12, 4, 3))
+        M[:, 0, 6:9] = (np.eye(3) / self.mass)[None, :, None, :]
+        M[:, 0, 9:12] = np.einsum("nik,nlkc->nilc", IR, skew(r))
+        M[:, 1, 9:12] = (-self.cfg.dt * IR @ skew(v_ref_w))[:, :, None, :]
         Mphi = euler_rate_map(x0[:, 3:6])
-        AcB = np.zeros_like(B)
-        AcB[:, 0:3] = B[:, 6:9]
-        AcB[:, 3:6] = Mphi @ B[:, 9:12]
-        return B, AcB, Mphi
+        M[:, 2:4, 0:3] = M[:, 0:2, 6:9]
+        M[:, 2:4, 3:6] = np.einsum("nij,ntjlc->ntilc", Mphi, M[:, 0:2, 9:12])
+        return M.reshape(N, 4, 12, 12), Mphi
 
     def free_response(self, x0: np.ndarray, Mphi: np.ndarray, f_res: np.ndarray) -> np.ndarray:
         """X_free (N, H, 12): the state trajectory with u = 0 (gravity and residual only)."""
@@ -190,23 +196,20 @@ class ConvexMPC:
         footholds of legs that touch down inside the horizon); contact (N,H,4) bool; f_res (N,12) or
         None. Returns the first-step forces u_0, shape (N, 4, 3), world frame.
 
-        Condensing uses the structure G[k, j] = a_kj·B + b_kj·A_c B with a_kj = dt·[j ≤ k] and
-        b_kj = dt²·max(k − j, 0), so GᵀQ̄G is assembled from four 12×12 products per env and four
-        constant H×H tables instead of forming G.
+        Condensing uses the structure G[k, j] = a_kj·B_j + b_kj·A_c B_j with a_kj = dt·[j ≤ k],
+        b_kj = dt²·max(k − j, 0) and B_j = B₀ + j·D, so GᵀQ̄G is assembled from sixteen 12×12 products
+        per env and sixteen constant H×H tables instead of forming G.
         """
         cfg, H = self.cfg, self.cfg.horizon
         N = x0.shape[0]
         t0 = time.perf_counter()
         f_res = np.zeros((N, 12)) if f_res is None else f_res
-        B, AcB, Mphi = self.input_matrices(x0, feet_w)
+        M, Mphi = self.input_matrices(x0, feet_w, x_ref[:, 0, 6:9])
         e = self.free_response(x0, Mphi, f_res) - x_ref  # (N, H, 12)
-        q = self.Qbar[:12]
-        QB, QA = q[:, None] * B, q[:, None] * AcB
-        Bt, At = np.swapaxes(B, 1, 2), np.swapaxes(AcB, 1, 2)
-        P = np.stack([Bt @ QB, Bt @ QA, At @ QB, At @ QA], axis=1)  # (N, 4, 12, 12)
-        Ea = np.einsum("kj,nkc->njc", self.a, e)
-        Eb = np.einsum("kj,nkc->njc", self.b, e)
-        f_full = 2.0 * (np.einsum("nca,njc->nja", QB, Ea) + np.einsum("nca,njc->nja", QA, Eb))
+        QM = self.Qbar[:12, None] * M  # (N, 4, 12, 12)
+        P = np.einsum("ntca,nucb->ntuab", M, QM).reshape(N, 16, 12, 12)  # M_tᵀ Q M_u
+        E = np.einsum("tkj,nkc->ntjc", self.C, e)
+        f_full = 2.0 * np.einsum("ntca,ntjc->nja", QM, E)
         f_full = f_full.reshape(N, 12 * H)
         build_s = (time.perf_counter() - t0) / N
         out = self.last_u.copy()

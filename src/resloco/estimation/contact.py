@@ -7,13 +7,17 @@ converges (first order, time constant 1/K) to the external joint torque ``tau_ex
 Leg model: the three links of each leg (hip, thigh, calf; masses, CoMs, inertias, armature and damping read
 from the Go1 MJCF) in a fixed-base approximation, i.e. the trunk is treated as not rotating. The joint-space
 block of the floating-base mass matrix is exactly this fixed-base ``M(q)`` and the fixed-base gravity torques
-are exact too; what is neglected is the trunk's angular velocity/acceleration (and, unless ``acc_b`` is
-given, its linear acceleration), which for the light Go1 leg (1.9 kg) costs < ~1 N m during trotting,
-against stance torques of 5-15 N m. ``M``, ``g`` and ``C^T qd = dT/dq`` (``T = qd^T M qd / 2``, exact
-identity for the Lagrangian) are computed analytically and vectorised in numpy; ``dT/dq`` by a forward
-difference of the analytic ``T`` (error ~1e-6 relative). A MuJoCo fixed-base copy would need one
-``mj_forward`` per leg and env per step (Python loop), which is far slower for 100 envs.
-Unmodelled: joint friction loss (0.2 N m in the MJCF, ~1 N at the foot) and rolling friction.
+are exact too (both checked against MuJoCo in the tests); what is neglected is the trunk's angular
+velocity/acceleration (and, unless ``acc_b`` is given, its linear acceleration), which for the light Go1 leg
+(1.9 kg) costs < ~1 N m during trotting, against stance torques of 5-15 N m. ``C^T qd`` uses the exact
+Lagrangian identity ``C^T qd = dT/dq`` with ``T = qd^T M(q) qd / 2``.
+
+Implementation: every link Jacobian row of a leg (in the hip frame rotated by q0) is linear in the features
+``phi = (1, sin q1, cos q1, sin(q1+q2), cos(q1+q2))``, so ``M``, ``dT/dq``, the gravity torques and the foot
+Jacobian's cofactors are small constant matrices times products of ``phi``. They are fitted once (least
+squares, exact to 1e-10) from an explicit link-by-link model, and each step is a handful of GEMMs over
+(leg, env). A MuJoCo fixed-base copy would need one ``mj_forward`` per leg and env per step (a Python loop),
+far too slow for 100 envs at 1 kHz. Unmodelled: joint friction loss (0.2 N m in the MJCF, ~1 N at the foot).
 """
 
 from __future__ import annotations
@@ -73,9 +77,17 @@ def _ycross(r):
     return np.stack([r[..., 2], np.zeros_like(r[..., 0]), -r[..., 0]], -1)
 
 
+_I2, _J2 = np.triu_indices(5)  # 15 products phi_f phi_g, f <= g
+_I3, _J3 = np.triu_indices(3)  # 6 products qd_i qd_j, i <= j
+_SYM3 = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])  # 3x3 symmetric <- 6 unique entries
+
+
 def _features(q1, q12):
-    """Trigonometric features phi = (1, sin q1, cos q1, sin q12, cos q12). Shape: (..., 5)."""
-    return np.stack([np.ones_like(q1), np.sin(q1), np.cos(q1), np.sin(q12), np.cos(q12)], -1)
+    """phi = (1, sin q1, cos q1, sin q12, cos q12) and its derivatives wrt q1, q2. Shapes: (..., 5)."""
+    z, one = np.zeros_like(q1), np.ones_like(q1)
+    s1, c1, s12, c12 = np.sin(q1), np.cos(q1), np.sin(q12), np.cos(q12)
+    phi = np.stack([one, s1, c1, s12, c12], -1)
+    return phi, np.stack([z, c1, -s1, c12, -s12], -1), np.stack([z, z, z, c12, -s12], -1)
 
 
 def _reference_rows(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
@@ -107,54 +119,78 @@ def _reference_rows(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
     return G
 
 
-class LegDynamics:
-    """Analytic fixed-base dynamics of the four Go1 legs, batched, via a constant trigonometric basis.
+@lru_cache(maxsize=1)
+def _fitted_basis(samples: int = 64) -> dict:
+    """Constant matrices (per leg, shaped (4, out, features) for ``basis @ features``) fitted by least squares
+    on random (q1, q2) from :func:`_reference_rows`; the fit is exact (checked)."""
+    p = _leg_params()
+    rng = np.random.default_rng(0)
+    q1, q2 = rng.uniform(-3, 3, (samples, 4)), rng.uniform(-3, 3, (samples, 4))
+    phi, d1, d2 = _features(q1, q1 + q2)
+    psi = phi[..., _I2] * phi[..., _J2]  # (S, 4, 15)
+    dpsi = [d[..., _I2] * phi[..., _J2] + phi[..., _I2] * d[..., _J2] for d in (d1, d2)]
+    G = _reference_rows(q1, q2)
+    G0, J = G[..., :18, :], G[..., 18:, :]
+    M = np.swapaxes(G0, -1, -2) @ G0 + p["armature"][:, :, None] * np.eye(3)
+    mjv = G0[..., :9, :].reshape(samples, 4, 3, 3, 3) * np.sqrt(p["mass"])[:, :, None, None]
+    grav = -mjv.sum(2)  # (S, 4, x, joint): gravity torque_j = sum_x grav[x, j] g_h[x]
+    cof = np.stack([np.cross(J[..., :, (k + 1) % 3], J[..., :, (k + 2) % 3]) for k in range(3)], -1)
 
-    All rows of :func:`_reference_rows` are linear in phi(q) = (1, s1, c1, s12, c12), so with a basis B fitted
-    once: ``M = sum_fg phi_f phi_g A_fg`` (+ armature), ``T = phi^T a(qd) phi / 2`` and the exact
-    ``C^T qd = dT/dq = dphi/dq^T a phi``; gravity and the foot Jacobian are linear in phi. Gravity acts in
-    the abduction-rotated frame h, so q0 only enters through ``g_h = Rx(q0)^T g_b``.
-    """
+    def fit(feat, target):  # per-leg least squares target ~ feat @ X; returns X^T (4, out, features)
+        out = np.stack([np.linalg.lstsq(feat[:, i], target[:, i], rcond=None)[0] for i in range(4)])
+        err = np.abs(np.einsum("sif,ift->sit", feat, out) - target).max()
+        assert err < 1e-9 * max(1.0, np.abs(target).max()), f"basis fit failed ({err})"
+        return np.ascontiguousarray(np.swapaxes(out, 1, 2))
+
+    A = fit(psi, M.reshape(samples, 4, 9)).reshape(4, 3, 3, 15)
+    A = 0.5 * (A + np.swapaxes(A, 1, 2))  # M_ij = A_ij . psi
+    D = [fit(psi, dp) for dp in dpsi]  # dpsi/dq_j = D_j @ psi, (4, 15, 15)
+    aq = A[:, _I3, _J3] * np.where(_I3 == _J3, 1.0, 2.0)[:, None]  # qd^T A qd = aq^T @ qq6, (4, 6, 15)
+    aqd = np.concatenate([np.swapaxes(aq @ Dj, 1, 2) for Dj in D], 1)  # (4, 30, 6): rows (j, psi index)
+    wg = np.stack([fit(phi, grav[..., x, :]) for x in range(3)], 1)  # (4, 3 x, 3 joints, 5)
+    return dict(
+        A=np.ascontiguousarray(A.reshape(4, 9, 15)),
+        Aqd=np.ascontiguousarray(aqd),
+        Wg=np.ascontiguousarray(wg.reshape(4, 9, 5)),
+        Bc=fit(psi, cof.reshape(samples, 4, 9)),
+        Bj0=fit(phi, J[..., :, 0]),
+        damping=p["damping"][:, :, None],
+    )
+
+
+class LegDynamics:
+    """Fixed-base dynamics of the four Go1 legs, batched with layout (leg, component, env) (see module doc).
+
+    ``terms(q, qd, g_b)`` with q, qd: (4, 3, N) and trunk-frame gravity g_b: (N, 3) returns the momentum
+    ``M qd`` (4, 3, N) incl. armature, ``C^T qd`` (4, 3, N), gravity torques (4, 3, N) and the foot
+    Jacobian in the hip frame as cofactor matrix cof[:, x, k] (4, 3, 3, N) and determinant (4, N), and
+    sin/cos of q0 (4, N)."""
 
     def __init__(self):
-        p = _leg_params()
-        self.damping = p["damping"]
-        rng = np.random.default_rng(0)
-        q1, q2 = rng.uniform(-3, 3, (16, 4)), rng.uniform(-3, 3, (16, 4))
-        phi, rows = _features(q1, q1 + q2), _reference_rows(q1, q2).reshape(16, 4, 63)
-        basis = np.stack([np.linalg.lstsq(phi[:, i], rows[:, i], rcond=None)[0] for i in range(4)])
-        fit = np.einsum("kif,ifr->kir", phi, basis)
-        assert np.abs(fit - rows).max() < 1e-10, "leg rows are not linear in the features"
-        B = basis.reshape(4, 5, 21, 3)
-        A = np.einsum("lfri,lgrj->lfgij", B[:, :, :18], B[:, :, :18])  # G_f^T G_g
-        A[:, 0, 0] += p["armature"][:, :, None] * np.eye(3)
-        self._A = A.reshape(4, 25, 9)  # M = phiphi @ A
-        self._Aq = np.ascontiguousarray(A.transpose(0, 3, 4, 1, 2).reshape(4, 9, 25))  # a = qdqd @ Aq
-        sqrt_m = np.sqrt(p["mass"])[:, None, :, None, None]  # (4, 1, 3, 1, 1)
-        lin = (B[:, :, :9].reshape(4, 5, 3, 3, 3) * sqrt_m).reshape(4, 5, 9, 3)  # m_k J_v,k rows
-        self._Bg = np.ascontiguousarray(lin.transpose(0, 2, 1, 3).reshape(4, 9, 15))
-        self._Bj = np.ascontiguousarray(B[:, :, 18:].reshape(4, 5, 9))
+        self.__dict__.update(_fitted_basis())
 
     def terms(self, q: np.ndarray, qd: np.ndarray, g_b: np.ndarray):
-        """q, qd: (N, 4, 3); g_b: trunk-frame gravity (N, 3). Returns M (N, 4, 3, 3) incl. armature,
-        C^T qd (N, 4, 3), gravity torques (N, 4, 3) and the hip-frame foot Jacobian J_h (N, 4, 3, 3)."""
-        n = q.shape[0]
-        q1, q12 = q[..., 1], q[..., 1] + q[..., 2]
-        phi = _features(q1, q12)  # (N, 4, 5)
-        phi_l = phi.transpose(1, 0, 2)  # (4, N, 5): per-leg GEMMs below
-        M = (((phi_l[:, :, :, None] * phi_l[:, :, None, :]).reshape(4, n, 25)) @ self._A).transpose(1, 0, 2)
-        qq = (qd[..., :, None] * qd[..., None, :]).reshape(n, 4, 9).transpose(1, 0, 2)
-        u = ((qq @ self._Aq).transpose(1, 0, 2).reshape(n, 4, 5, 5) * phi[..., None, :]).sum(-1)  # a phi
-        s1, c1, s12, c12 = phi[..., 1], phi[..., 2], phi[..., 3], phi[..., 4]
-        d12 = c12 * u[..., 3] - s12 * u[..., 4]
-        ctqd = np.stack([np.zeros_like(s1), c1 * u[..., 1] - s1 * u[..., 2] + d12, d12], -1)
-        s0, c0 = np.sin(q[..., 0]), np.cos(q[..., 0])
-        gy, gz = g_b[:, None, 1], g_b[:, None, 2]
-        g_h = np.stack([np.broadcast_to(g_b[:, None, 0], s0.shape), c0 * gy + s0 * gz, c0 * gz - s0 * gy], -1)
-        g_l = np.tile(g_h.transpose(1, 0, 2), 3)  # (4, N, 9): g_h for each link
-        grav = -((g_l @ self._Bg).transpose(1, 0, 2).reshape(n, 4, 5, 3) * phi[..., None]).sum(-2)
-        J_h = (phi_l @ self._Bj).transpose(1, 0, 2).reshape(n, 4, 3, 3)
-        return M.reshape(n, 4, 3, 3), ctqd, grav, J_h
+        """See class docstring. q, qd: (4, 3, N); g_b: (N, 3)."""
+        n = q.shape[-1]
+        ang = q.copy()
+        ang[:, 2] += q[:, 1]  # (q0, q1, q1 + q2)
+        sn, cs = np.sin(ang), np.cos(ang)
+        phi = np.empty((4, 5, n))
+        phi[:, 0], phi[:, 1::2], phi[:, 2::2] = 1.0, sn[:, 1:], cs[:, 1:]
+        psi = phi[:, _I2] * phi[:, _J2]  # (4, 15, N)
+        mom = ((self.A @ psi).reshape(4, 3, 3, n) * qd[:, None]).sum(2)
+        qq = qd[:, _I3] * qd[:, _J3]  # (4, 6, N)
+        dT = 0.5 * ((self.Aqd @ qq).reshape(4, 2, 15, n) * psi[:, None]).sum(2)
+        ctqd = np.concatenate([np.zeros((4, 1, n)), dT], 1)
+        s0, c0 = sn[:, 0], cs[:, 0]
+        g_h = np.empty((4, 3, n))  # Rx(q0)^T g_b
+        g_h[:, 0] = g_b[:, 0]
+        g_h[:, 1] = c0 * g_b[:, 1] + s0 * g_b[:, 2]
+        g_h[:, 2] = c0 * g_b[:, 2] - s0 * g_b[:, 1]
+        grav = ((self.Wg @ phi).reshape(4, 3, 3, n) * g_h[:, :, None]).sum(1)
+        cof = (self.Bc @ psi).reshape(4, 3, 3, n)
+        det = ((self.Bj0 @ phi) * cof[:, :, 0]).sum(1)
+        return mom, ctqd, grav, cof, det, s0, c0
 
 
 class MomentumContactDetector:
@@ -185,10 +221,9 @@ class MomentumContactDetector:
         self.threshold, self.force_width = float(threshold), float(force_width)
         self.plan_weight, self.hysteresis = float(plan_weight), float(hysteresis)
         self.dyn = LegDynamics()
-        self._p0 = np.zeros((num_envs, 4, 3))
-        self._integral = np.zeros((num_envs, 4, 3))
-        self.tau_ext = np.zeros((num_envs, 4, 3))
-        """Observer output r: external joint torque estimate. Shape: (N, 4, 3)."""
+        self._p0 = np.zeros((4, 3, num_envs))  # internal layout (leg, joint, env)
+        self._integral = np.zeros((4, 3, num_envs))
+        self._r = np.zeros((4, 3, num_envs))
         self.force_w = np.zeros((num_envs, 4, 3))
         """Estimated ground force on each foot (world frame). Shape: (N, 4, 3)."""
         self.contact_prob = np.zeros((num_envs, 4))
@@ -200,11 +235,16 @@ class MomentumContactDetector:
         """Restart the observer of the selected envs (mask (N,) bool or None = all) at the next update."""
         m = slice(None) if mask is None else np.asarray(mask, bool)
         self._fresh[m] = True
-        self._integral[m] = 0.0
-        self.tau_ext[m] = 0.0
+        self._integral[..., m] = 0.0
+        self._r[..., m] = 0.0
         self.force_w[m] = 0.0
         self.contact_prob[m] = 0.0
         self.contact[m] = False
+
+    @property
+    def tau_ext(self) -> np.ndarray:
+        """Observer output r: external joint torque estimate. Shape: (N, 4, 3)."""
+        return self._r.transpose(2, 0, 1).copy()
 
     def update(self, q, qd, tau, R_wb, planned_contact=None, acc_b=None) -> tuple[np.ndarray, np.ndarray]:
         """One observer step.
@@ -215,29 +255,24 @@ class MomentumContactDetector:
         accelerometer specific force, used as effective gravity (-acc_b) to include the trunk's linear
         acceleration. Returns (contact (N, 4) bool, force_w (N, 4, 3)); see also ``contact_prob``."""
         n, dt = self.num_envs, self.dt
-        qb, qdb, taub = q.reshape(n, 4, 3), qd.reshape(n, 4, 3), tau.reshape(n, 4, 3)
+        ql, qdl = (np.ascontiguousarray(x.reshape(n, 4, 3).transpose(1, 2, 0)) for x in (q, qd))
         if acc_b is None:
-            g_b = (np.swapaxes(R_wb, 1, 2) @ np.array([0.0, 0.0, -9.81]))  # R^T g
+            g_b = -9.81 * R_wb[:, 2, :]  # R^T (0, 0, -9.81)
         else:
             g_b = -np.asarray(acc_b)
-        M, ctqd, grav, J = self.dyn.terms(qb, qdb, g_b)
-        mom = (M * qdb[..., None, :]).sum(-1)
+        mom, ctqd, grav, cof, det, s0, c0 = self.dyn.terms(ql, qdl, g_b)
         if self._fresh.any():
             f = self._fresh
-            self._p0[f], self._integral[f], self.tau_ext[f] = mom[f], 0.0, 0.0
+            self._p0[..., f], self._integral[..., f], self._r[..., f] = mom[..., f], 0.0, 0.0
             self._fresh[:] = False
-        beta = taub - self.dyn.damping * qdb + ctqd - grav
-        self._integral += (beta + self.tau_ext) * dt
-        self.tau_ext = self.gain * (mom - self._p0 - self._integral)
-        # f_h = J_h^-T r via the adjugate (columns j0, j1, j2 of J_h; J_h^T f_h = r), then f_b = Rx(q0) f_h
-        a, b = J[..., :, [1, 2, 0]], J[..., :, [2, 0, 1]]
-        cof = a[..., [1, 2, 0], :] * b[..., [2, 0, 1], :] - a[..., [2, 0, 1], :] * b[..., [1, 2, 0], :]
-        det = (J[..., :, 0] * cof[..., :, 0]).sum(-1)
+        beta = tau.reshape(n, 4, 3).transpose(1, 2, 0) - self.dyn.damping * qdl + ctqd - grav
+        self._integral += (beta + self._r) * dt
+        self._r = self.gain * (mom - self._p0 - self._integral)
+        # J_h^T f_h = r  ->  f_h = cof(J_h) r / det(J_h); then f_b = Rx(q0) f_h and f_w = R_wb f_b
         det = np.where(np.abs(det) < 1e-6, 1e-6, det)
-        f_h = (cof * self.tau_ext[..., None, :]).sum(-1) / det[..., None]
-        s0, c0 = np.sin(qb[..., 0]), np.cos(qb[..., 0])
-        f_b = np.stack([f_h[..., 0], c0 * f_h[..., 1] - s0 * f_h[..., 2], s0 * f_h[..., 1] + c0 * f_h[..., 2]])
-        self.force_w = np.swapaxes(R_wb @ f_b.transpose(1, 0, 2), 1, 2)  # (N, 4, 3)
+        f_h = (cof * self._r[:, None]).sum(2) / det[:, None]
+        f_b = np.stack([f_h[:, 0], c0 * f_h[:, 1] - s0 * f_h[:, 2], s0 * f_h[:, 1] + c0 * f_h[:, 2]], 1)
+        self.force_w = np.swapaxes(R_wb @ f_b.transpose(2, 1, 0), 1, 2)  # (N, 4, 3)
         prob = 1.0 / (1.0 + np.exp(-(self.force_w[..., 2] - self.threshold) / self.force_width))
         if planned_contact is not None:
             prob = (1.0 - self.plan_weight) * prob + self.plan_weight * np.asarray(planned_contact, float)

@@ -2,7 +2,7 @@
 
 Touchdown position of a swing leg, world frame (``_w``), for a leg touching down in ``t_left`` s:
 
-    p_td = p_base + v_des·t_left + R_z(ψ + ω_z*·T_st/2) · p_hip,h
+    p_td = p_base + v·t_left + R_z(ψ + ω_z*·T_st/2) · p_hip,h
            + v·T_st/2 + k_cp·(v − v_des) + (z/2g)·(v × ω_des) + δp_res
 
 with v and v_des in the yaw-aligned frame rotated to world, the last cross term the centrifugal
@@ -28,6 +28,9 @@ class FootstepConfig:
     """Clip of the horizontal heuristic offset from the hip (m)."""
     hip_width_extra: float = 0.0
     """Extra lateral offset of the nominal foothold beyond the thigh joint (m)."""
+    predict_with_measured: bool = False
+    """Predict where the hip will be at touchdown with the measured velocity (True) or the command.
+    With the command, a robot slower than commanded places its feet too far ahead and brakes itself."""
 
 
 def nominal_footprint_b(extra_width: float = 0.0) -> np.ndarray:
@@ -75,7 +78,9 @@ def plan_footholds(
     # hip position at touchdown, rotated by the yaw expected halfway through the next stance
     Rz_td = yaw_rotation(yaw[:, None] + wz[:, None] * (t_left + 0.5 * t_stance))  # (N, 4, 3, 3)
     hip = np.einsum("nlij,lj->nli", Rz_td, nominal_footprint_b(cfg.hip_width_extra))
-    p = p_base_w[:, None, :] + v_des_w[:, None, :] * t_left[..., None] + hip
+    v_pred = v_w.copy() if cfg.predict_with_measured else v_des_w
+    v_pred[:, 2] = 0.0
+    p = p_base_w[:, None, :] + v_pred[:, None, :] * t_left[..., None] + hip
     v = v_w.copy()
     v[:, 2] = 0.0
     height = np.clip(p_base_w[:, 2] - ground_z.mean(axis=1), 0.1, 0.5)

@@ -1,0 +1,42 @@
+import json
+
+import pytest
+
+from resloco.cli import main
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--payload", "-3"], "-3"),
+        (["--friction", "0"], "friction"),
+        (["--friction", "-0.5"], "-0.5"),
+        (["--terrain", "lava"], "lava"),
+        (["--push", "1,2,3"], "1,2,3"),
+        (["--push", "1,0,50,0,-0.1"], "duration"),
+        (["--controller", "magic"], "magic"),
+        (["--estimator", "oracle"], "oracle"),
+        (["--cmd", "fast"], "fast"),
+        (["--duration", "-1"], "-1"),
+        (["--terrain", "rough", "--terrain-height", "0.9"], "0.9"),
+    ],
+)
+def test_bad_input_is_one_line_error(args, needle, capsys, tmp_path):
+    code = main(["run", "--out", str(tmp_path / "o"), *args])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert needle in err
+
+
+def test_run_writes_summary_and_plots(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = main(["run", "--duration", "1.5", "--cmd", "0.3,0,0", "--push", "1.0,0,20,0,0.1", "--out", str(out)])
+    assert code == 0
+    s = json.loads((out / "summary.json").read_text())
+    for key in ("controller", "success", "fall_time", "rms_vel_error", "rms_roll", "mpc_solve_ms",
+                "realtime_factor"):
+        assert key in s
+    assert s["success"] is True
+    for name in ("velocity.png", "attitude.png", "gait.png", "footholds.png", "trace.npz", "config.json"):
+        assert (out / name).exists()

@@ -1,0 +1,45 @@
+"""Closed-loop smoke tests with physical thresholds (short, flat ground)."""
+
+import numpy as np
+import pytest
+
+from resloco.control.controller import ControllerConfig
+from resloco.experiments.episode import EpisodeConfig, run_episodes
+from resloco.planning.gait import GaitConfig
+from resloco.robots import go1
+
+
+def test_trot_three_seconds_without_falling_and_moves_forward():
+    res = run_episodes([EpisodeConfig(cmd=(0.5, 0.0, 0.0), duration=3.0)])[0]
+    s, tr = res["summary"], res["trace"]
+    assert s["success"], s
+    assert s["mpc_failures"] == 0
+    late = tr["t"] > 1.5
+    assert np.mean(tr["v_h"][late, 0]) > 0.35  # tracks the 0.5 m/s command to within 30 %
+    assert np.max(np.abs(tr["rpy"][:, :2])) < 0.15
+    assert np.all(tr["p"][:, 2] > 0.22)
+    # the gait really trots: diagonal pairs share contact state
+    np.testing.assert_array_equal(tr["stance"][:, 0], tr["stance"][:, 3])
+    assert 0.3 < tr["stance"][:, 0].mean() < 0.7
+
+
+@pytest.mark.parametrize("estimator", ["ground-truth", "kf"])
+def test_standing_still(estimator):
+    cfg = ControllerConfig(gait=GaitConfig("stand"))
+    res = run_episodes([EpisodeConfig(cmd=(0.0, 0.0, 0.0), duration=2.0)], ctrl_cfg=cfg, estimator=estimator)[0]
+    s, tr = res["summary"], res["trace"]
+    assert s["success"]
+    late = tr["t"] > 1.0
+    drift = np.linalg.norm(tr["p"][late][-1, :2] - tr["p"][0, :2])
+    assert drift < 0.03
+    height = tr["p"][late, 2]
+    assert np.all(np.abs(height - go1.NOMINAL_HEIGHT) < 0.03)
+    assert s["rms_vel_error"] < 0.02
+
+
+def test_batch_worlds_are_independent():
+    """Two identical worlds in one batch give the same trajectory as one world alone."""
+    one = run_episodes([EpisodeConfig(duration=1.0)])[0]["trace"]
+    two = run_episodes([EpisodeConfig(duration=1.0), EpisodeConfig(duration=1.0, cmd=(0.0, 0.3, 0.0))])
+    np.testing.assert_allclose(two[0]["trace"]["p"], one["p"], atol=1e-9)
+    assert not np.allclose(two[1]["trace"]["p"], one["p"])
