@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from resloco.estimation.contact import LegDynamics, MomentumContactDetector
-from resloco.estimation.kalman import LinearKF
+from resloco.estimation.kalman import LinearKF, _spd_inv
 from resloco.robots import go1
 
 DT = 0.001
@@ -51,7 +51,9 @@ def _trajectory(T, v_xy, yaw_rate, roll=0.05, amp_z=0.02, freq_z=1.5, swing_leg=
         ph = 2 * np.pi * 2.0 * t
         circle = np.stack([np.cos(ph), np.zeros_like(ph), np.sin(ph)], -1)
         p_b[:, swing_leg] = home_b[swing_leg] + [0.0, 0.0, 0.04] + 0.05 * circle
-        pd_b[:, swing_leg] = 0.05 * 2 * np.pi * 2.0 * np.stack([-circle[:, 2], circle[:, 1], circle[:, 0]], -1)
+        pd_b[:, swing_leg] = (
+            0.05 * 2 * np.pi * 2.0 * np.stack([-circle[:, 2], circle[:, 1], circle[:, 0]], -1)
+        )
     q = go1.inverse_kinematics_b(p_b)
     assert np.abs(go1.foot_position_b(q) - p_b).max() < 1e-9, "IK out of reach"
     qd = np.linalg.solve(go1.foot_jacobian_b(q), pd_b[..., None])[..., 0]
@@ -114,6 +116,13 @@ def test_kf_no_drift_with_noisy_sensors():
     assert np.abs(V[-1000:, 0].mean(0)).max() < 0.01
 
 
+def test_batched_spd_inverse():
+    """The vectorised Gauss-Jordan path (large batches) matches LAPACK."""
+    A = np.random.default_rng(1).standard_normal((100, 2, 6, 6))
+    A = A @ np.swapaxes(A, -1, -2) + 1e-3 * np.eye(6)
+    assert np.allclose(_spd_inv(A) @ A, np.eye(6), atol=1e-8)
+
+
 def test_leg_dynamics_match_mujoco():
     """Fixed-base leg M(q) and gravity equal the joint block of MuJoCo's floating-base model; C^T qd satisfies
     C^T qd = dM/dt qd - C qd (MuJoCo bias minus gravity for C qd, finite-difference dM/dt)."""
@@ -146,6 +155,50 @@ def test_leg_dynamics_match_mujoco():
     assert np.allclose(flat(ctqd), ctqd_ref, atol=1e-5)
 
 
+def test_observer_fixed_trunk_free_swing_and_known_force():
+    """Trunk welded in the air and tilted (roll ~0.2, pitch ~0.1 rad), joint friction loss off (unmodelled).
+    0-1 s: all legs track fast sinusoids (|qd| up to ~6 rad/s) without contact: |r| < 0.05 N m.
+    1-1.5 s: legs held, a known world force (5, -3, 30) N acts at the RR foot centre: estimate within 0.2 N,
+    only RR flagged in contact."""
+    spec = mujoco.MjSpec.from_file(go1.mjcf_path())
+    trunk = spec.body("trunk")
+    spec.delete(trunk.joints[0])
+    for key in list(spec.keys):
+        spec.delete(key)
+    trunk.pos, trunk.quat = (
+        [0.0, 0.0, 1.0],
+        np.array([1.0, 0.1, 0.05, 0.0]) / np.linalg.norm([1.0, 0.1, 0.05]),
+    )
+    m = spec.compile()
+    m.opt.timestep = DT
+    m.dof_frictionloss[:] = 0.0
+    d = mujoco.MjData(m)
+    d.qpos[:] = go1.HOME_JOINTS
+    mujoco.mj_forward(m, d)
+    R_wb = d.xmat[1].reshape(1, 3, 3).copy()
+    det = MomentumContactDetector(1, dt=DT)
+    force, foot = np.array([5.0, -3.0, 30.0]), m.body("RR_foot").id
+    tau, r_swing = np.zeros(12), 0.0
+    for k in range(1500):
+        t = k * DT
+        q, qd = d.qpos.copy(), d.qvel.copy()
+        contact, force_w = det.update(q[None], qd[None], tau[None], R_wb)
+        if 100 <= k < 1000:
+            r_swing = max(r_swing, np.abs(det.tau_ext).max())
+        q_des = go1.HOME_JOINTS + (0.5 * np.sin(4 * np.pi * t + 0.7 * np.arange(12)) if t < 1.0 else 0.0)
+        tau = 60.0 * (q_des - q) - 2.0 * qd
+        d.ctrl[:] = tau
+        mujoco.mj_step1(m, d)
+        d.qfrc_applied[:] = 0.0
+        if t >= 1.0:
+            mujoco.mj_applyFT(m, d, force, np.zeros(3), d.site("RR").xpos.copy(), foot, d.qfrc_applied)
+        mujoco.mj_step2(m, d)
+    assert r_swing < 0.05
+    assert np.abs(force_w[0, 3] - force).max() < 0.2
+    assert np.abs(force_w[0, :3]).max() < 0.2
+    assert contact[0].tolist() == [False, False, False, True]
+
+
 @pytest.fixture(scope="module")
 def standing_sim():
     """Go1 on a plane, joint PD (kp 60, kd 2). 0-1 s: settle at the home pose from z = 0.32. 1.0-1.4 s:
@@ -175,7 +228,9 @@ def standing_sim():
         contact, force_w = det.update(q[None], qd[None], tau[None], R)  # tau applied over the last step
         gyro, acc = d.sensor("imu_gyro").data[None].copy(), d.sensor("imu_acc").data[None].copy()
         p, v = kf.update(R, gyro, acc, q[None], qd[None], det.contact_prob)
-        for key, val in zip(log, (contact[0], force_w[0], p[0], v[0], d.qpos[:3].copy(), d.qvel[:3].copy())):
+        for key, val in zip(
+            log, (contact[0], force_w[0], p[0], v[0], d.qpos[:3].copy(), d.qvel[:3].copy()), strict=True
+        ):
             log[key].append(val)
         tau = 60.0 * (q_des - q) - 2.0 * qd
         d.ctrl[:] = tau
@@ -202,9 +257,9 @@ def test_contact_detector_lifted_foot(standing_sim):
 
 
 def test_kf_in_simulation(standing_sim):
-    """KF fed with MuJoCo IMU/joint data and the detector's trust. Horizontal position within 1 cm and velocity
-    within 5 cm/s once settled. Height is biased: the MJCF's soft foot contact (solimp 0.015..1) lets the
-    loaded feet sink ~2 cm into the ground, which the flat-ground foot_radius measurement cannot know."""
+    """KF fed with MuJoCo IMU/joint data and the detector's trust. Horizontal position within 1 cm and
+    velocity within 5 cm/s once settled. Height is biased: the MJCF's soft foot contact (solimp 0.015..1)
+    lets the loaded feet sink ~2 cm into the ground, which the flat-ground foot_radius model cannot know."""
     s = standing_sim
     sl = slice(500, 2000)
     assert np.abs(s["v"][sl] - s["v_true"][sl]).max() < 0.05

@@ -35,7 +35,9 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("run", help="simulate one episode and write summary.json, traces, plots")
-    r.add_argument("--controller", default="vanilla-mpc")
+    r.add_argument("--controller", default="vanilla-mpc", help="vanilla-mpc | res-dyn")
+    r.add_argument("--rd", default="analytic", help="residual dynamics: analytic (learned: later)")
+    r.add_argument("--rd-source", default="commanded", help="forces in the analytic residual: commanded | measured")
     r.add_argument("--terrain", default="flat", help="flat | rough | stepped | stairs")
     r.add_argument("--terrain-height", default="0.05", help="h_env: max height difference (m)")
     r.add_argument("--friction", default="0.8")
@@ -55,8 +57,10 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--duration", type=float, default=6.0)
     d.add_argument("--no-video", action="store_true")
 
-    x = sub.add_parser("experiment", help="named, seeded experiments: nominal")
-    x.add_argument("name", help="nominal")
+    x = sub.add_parser("experiment", help="named, seeded experiments: nominal | robustness | sweep")
+    x.add_argument("name", help="nominal | robustness | sweep")
+    x.add_argument("--payload", type=float, default=6.0, help="robustness: payload mass (kg)")
+    x.add_argument("--push-force", type=float, default=60.0, help="robustness: push force (N)")
     x.add_argument("--out", default=None)
     x.add_argument("--seeds", type=int, default=20)
     x.add_argument("--duration", type=float, default=10.0)
@@ -93,15 +97,18 @@ def _world_from_args(a):
 
 
 def cmd_run(a) -> int:
-    from resloco.experiments.episode import EpisodeConfig, check_controller, check_estimator, run_episodes
+    from resloco.experiments.controllers import check_controller, check_rd
+    from resloco.experiments.episode import EpisodeConfig, check_estimator, run_episodes
     from resloco.experiments.report import write_run
 
     check_controller(a.controller)
+    check_rd(a.rd, a.rd_source)
     check_estimator(a.estimator)
     world = _world_from_args(a)
     ep = EpisodeConfig(world=world, cmd=_floats(a.cmd, 3, "--cmd"), duration=_positive(a.duration, "--duration"),
                        seed=a.seed)
-    res = run_episodes([ep], controller=a.controller, estimator=a.estimator, progress=sys.stderr.isatty())[0]
+    res = run_episodes([ep], controller=a.controller, estimator=a.estimator, progress=sys.stderr.isatty(),
+                       rd=a.rd, rd_source=a.rd_source)[0]
     write_run(res, ep, a.out, video=a.video, argv=sys.argv[1:])
     print(json.dumps(res["summary"], indent=1))
     return 0
@@ -114,7 +121,7 @@ def cmd_demo(a) -> int:
     return 0
 
 
-EXPERIMENTS = ("nominal",)
+EXPERIMENTS = ("nominal", "robustness", "sweep")
 
 
 def cmd_experiment(a) -> int:
@@ -122,9 +129,21 @@ def cmd_experiment(a) -> int:
         raise ValueError(f"experiment {a.name!r} is not known; allowed: {', '.join(EXPERIMENTS)}")
     if a.seeds < 1:
         raise ValueError(f"--seeds {a.seeds} must be >= 1")
-    from resloco.experiments.nominal import nominal_experiment
+    out = a.out or f"runs/{a.name}"
+    if a.name == "nominal":
+        from resloco.experiments.nominal import nominal_experiment
 
-    nominal_experiment(a.out or f"runs/{a.name}", duration=_positive(str(a.duration), "--duration"), seeds=a.seeds)
+        nominal_experiment(out, duration=_positive(str(a.duration), "--duration"), seeds=a.seeds)
+    elif a.name == "robustness":
+        from resloco.experiments.robustness import RobustnessScenario, robustness_experiment
+
+        if not 0 <= a.payload <= 20:
+            raise ValueError(f"--payload {a.payload} out of range; allowed: 0 to 20 kg")
+        robustness_experiment(out, scenario=RobustnessScenario(payload_mass=a.payload, push_force=a.push_force))
+    else:
+        from resloco.experiments.robustness import sweep_experiment
+
+        sweep_experiment(out)
     return 0
 
 

@@ -64,7 +64,9 @@ def _leg_params() -> dict:
 
 def _roty(s, c, v):
     """Ry(theta) v for per-leg constant vectors v (4, 3); s, c: (K, 4). Returns (K, 4, 3)."""
-    return np.stack([c * v[:, 0] + s * v[:, 2], np.broadcast_to(v[:, 1], s.shape), c * v[:, 2] - s * v[:, 0]], -1)
+    return np.stack(
+        [c * v[:, 0] + s * v[:, 2], np.broadcast_to(v[:, 1], s.shape), c * v[:, 2] - s * v[:, 0]], -1
+    )
 
 
 def _xcross(r):
@@ -261,19 +263,20 @@ class MomentumContactDetector:
         else:
             g_b = -np.asarray(acc_b)
         mom, ctqd, grav, cof, det, s0, c0 = self.dyn.terms(ql, qdl, g_b)
-        if self._fresh.any():
-            f = self._fresh
-            self._p0[..., f], self._integral[..., f], self._r[..., f] = mom[..., f], 0.0, 0.0
-            self._fresh[:] = False
         beta = tau.reshape(n, 4, 3).transpose(1, 2, 0) - self.dyn.damping * qdl + ctqd - grav
         self._integral += (beta + self._r) * dt
+        if self._fresh.any():  # (re)start: p(0) = p(now), empty integral
+            f = self._fresh
+            self._p0[..., f], self._integral[..., f] = mom[..., f], 0.0
+            self._fresh[:] = False
         self._r = self.gain * (mom - self._p0 - self._integral)
         # J_h^T f_h = r  ->  f_h = cof(J_h) r / det(J_h); then f_b = Rx(q0) f_h and f_w = R_wb f_b
-        det = np.where(np.abs(det) < 1e-6, 1e-6, det)
+        det = np.where(np.abs(det) < 1e-6, np.copysign(1e-6, det), det)  # singular (straight) leg guard
         f_h = (cof * self._r[:, None]).sum(2) / det[:, None]
         f_b = np.stack([f_h[:, 0], c0 * f_h[:, 1] - s0 * f_h[:, 2], s0 * f_h[:, 1] + c0 * f_h[:, 2]], 1)
         self.force_w = np.swapaxes(R_wb @ f_b.transpose(2, 1, 0), 1, 2)  # (N, 4, 3)
-        prob = 1.0 / (1.0 + np.exp(-(self.force_w[..., 2] - self.threshold) / self.force_width))
+        x = np.clip((self.force_w[..., 2] - self.threshold) / self.force_width, -50.0, 50.0)
+        prob = 1.0 / (1.0 + np.exp(-x))
         if planned_contact is not None:
             prob = (1.0 - self.plan_weight) * prob + self.plan_weight * np.asarray(planned_contact, float)
         self.contact_prob = prob

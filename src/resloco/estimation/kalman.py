@@ -1,23 +1,24 @@
 """Batched linear Kalman filter for the base position and velocity (MIT-Cheetah style).
 
 State per env (18): base position ``p_w`` (3), base velocity ``v_w`` (3) and the four foot-sphere centres
-``foot_w`` (4 x 3), all in the world frame. The IMU orientation ``R_wb`` and angular rate are taken as known
-inputs, which makes the model linear with constant ``F`` and ``H``:
+``foot_w`` (4 x 3), all in the world frame. The IMU orientation ``R_wb`` and angular rate are known inputs,
+which makes the model linear with constant ``F`` and ``H``:
 
-* predict: ``p += v dt + a dt^2 / 2``, ``v += a dt`` with ``a_w = R_wb @ acc_b + g``; feet are random walks.
-* measure, per leg ``i``: ``foot_i - p = R_wb @ foot_position_b(q_i)`` (leg kinematics, IMU at the trunk origin),
+* predict: ``p += v dt + a dt^2 / 2``, ``v += a dt``, ``a_w = R_wb @ acc_b + g``; feet are random walks.
+* measure, per leg ``i``: ``foot_i - p = R_wb @ foot_position_b(q_i)`` (IMU at the trunk origin),
   ``v = -R_wb (J_i qd_i + w_b x p_b_i)`` (stance foot still) and ``foot_i.z = foot_radius`` (flat ground).
 
-Swing legs are handled by scaling variances with ``swing_scale ** (1 - contact)``: the foot random walk and
-the velocity/height measurement variances of a leg with trust 0 are ``swing_scale`` times larger, so trust
-blends smoothly (the relative-position measurement keeps a swing foot's state on the kinematic foot).
+Swing legs: variances are scaled by ``swing_scale ** (1 - trust)``: a leg with trust 0 has a ``swing_scale``
+times larger foot random walk and velocity/height measurement variance, so trust blends smoothly; its
+relative-position measurement keeps the foot state on the kinematic foot, ready for touchdown.
 
-Speed: with isotropic noise, ``F`` and ``H`` act identically on x, y and z, so the 18-state filter splits exactly
-into three 6-state filters (per axis: ``[p, v, f1..f4]``). x and y have identical covariances; z only adds the
-height measurements. ``gain_mode="exact"`` runs this exact time-varying Riccati recursion per env (two 6x6 SPD
-inversions per env per step). ``gain_mode="scheduled"`` (default, cheaper) uses steady-state gains precomputed
-for the 16 stance/swing patterns and blends them multilinearly in the trust values (exact once the contact
-pattern has been constant for a few tens of ms; suboptimal only during transients).
+Speed: with isotropic noise, ``F`` and ``H`` act identically on x, y and z, so the 18-state filter splits
+exactly into three 6-state filters (per axis ``[p, v, f1..f4]``); x and y even share one covariance, z adds
+the height measurements. ``gain_mode="exact"`` runs this exact time-varying Riccati recursion per env (two
+6x6 SPD inversions per env and step, information form). ``gain_mode="scheduled"`` (default, ~3x cheaper for
+100 envs) uses the steady-state gains of that same filter, precomputed for the 16 stance/swing patterns and
+blended multilinearly in the trust values: the exact filter's gains reach these ~50-100 ms after a contact
+switch, so "scheduled" is only slightly suboptimal in those transients.
 """
 
 from __future__ import annotations
@@ -73,7 +74,8 @@ def _spd_inv(A: np.ndarray) -> np.ndarray:
 def _leg_kinematics(q: np.ndarray, qd: np.ndarray, out: np.ndarray) -> None:
     """Fused ``go1.foot_position_b`` and ``foot_jacobian_b(q) @ qd`` (same model, fewer numpy calls).
 
-    q, qd: (N, 4, 3). Writes out[:, :, 0:4] = foot_b (xyz, leg) and out[:, :, 4:8] = J qd. out: (N, 3, >= 8)."""
+    q, qd: (N, 4, 3). Writes out[:, :, 0:4] = foot_b and out[:, :, 4:8] = J qd as (xyz, leg).
+    out: (N, 3, >= 8)."""
     a = q.copy()
     a[..., 2] += a[..., 1]  # (q0, q1, q1 + q2)
     s, c = np.sin(a), np.cos(a)
@@ -128,8 +130,8 @@ def _initial_cov(shape: tuple) -> np.ndarray:
 def _steady_gains(dt: float, params: tuple, tol: float = 1e-9, max_iter: int = 5000) -> np.ndarray:
     """Steady-state gains for the 16 stance(1)/swing(0) patterns; pattern index = sum_i bit_i 2^(3 - i).
     Iterates the Riccati recursion until the gains of the patterns with >= 1 stance leg change by < tol per
-    100 steps (a few hundred steps). The all-swing (flight) gain converges over ~10 s of flight, so it is
-    taken where the others stop: it is tiny (inertial dead reckoning) and flights are short anyway.
+    100 steps (~500 steps, ~0.15 s once per parameter set). The all-swing (flight) gain converges only over
+    ~10 s of flight, so it is taken where the others stop: it is tiny (inertial dead reckoning) anyway.
     Returns Shape: (16, 3 * 6 * 12) (per axis x, y, z)."""
     bits = ((np.arange(16)[:, None] >> (3 - np.arange(4))) & 1).astype(float)
     q, w = _noise(bits, dt, params)
@@ -140,7 +142,9 @@ def _steady_gains(dt: float, params: tuple, tol: float = 1e-9, max_iter: int = 5
             if K_old is not None and np.abs(K[1:] - K_old[1:]).max() < tol:
                 break
             K_old = K
-    return np.ascontiguousarray(K[:, _AXIS_GROUP].reshape(16, -1))
+    table = np.ascontiguousarray(K[:, _AXIS_GROUP].reshape(16, -1))
+    table.setflags(write=False)  # shared between instances through the cache
+    return table
 
 
 class LinearKF:
@@ -223,7 +227,9 @@ class LinearKF:
         z = self._z
         z[:, :, 0:4] = rel_w
         # stance foot still: v = -(R J qd + w_w x (R p_b))
-        z[:, :, 4:8] = -rot[:, :, 4:8] - (w_w[:, _R1, None] * rel_w[:, _R2] - w_w[:, _R2, None] * rel_w[:, _R1])
+        z[:, :, 4:8] = -rot[:, :, 4:8] - (
+            w_w[:, _R1, None] * rel_w[:, _R2] - w_w[:, _R2, None] * rel_w[:, _R1]
+        )
         a_w = rot[:, :, 9] + GRAVITY_W
         x[:, :, 0] += dt * x[:, :, 1] + (0.5 * dt * dt) * a_w
         x[:, :, 1] += dt * a_w

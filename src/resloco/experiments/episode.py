@@ -16,16 +16,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from resloco.control.controller import Controller, ControllerConfig
+from resloco.control.controller import ControllerConfig
 from resloco.control.srbd import matrix_from_quat, rpy_from_matrix
 from resloco.control.state import RobotState
+from resloco.experiments.controllers import check_controller, make_controller
 from resloco.planning.footstep import yaw_rotation
 from resloco.robots import go1
 from resloco.sim.batch import BatchSim
 from resloco.sim.world import WorldConfig
 
-CONTROLLERS = ("vanilla-mpc",)
-"""Controllers available in this version (later modules add res-dyn, res-all and the ablations)."""
 ESTIMATORS = ("ground-truth", "kf")
 RECORD_EVERY = 10  # ticks (100 Hz traces)
 
@@ -39,12 +38,6 @@ class EpisodeConfig:
     seed: int = 0
     init_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
     init_dz: float = 0.0
-
-
-def check_controller(name: str) -> str:
-    if name not in CONTROLLERS:
-        raise ValueError(f"controller {name!r} is not available; allowed: {', '.join(CONTROLLERS)}")
-    return name
 
 
 def check_estimator(name: str) -> str:
@@ -89,14 +82,16 @@ class Estimator:
 
 def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
                  ctrl_cfg: ControllerConfig = ControllerConfig(), estimator: str = "ground-truth",
-                 record: bool = True, progress: bool = False) -> list[dict]:
+                 record: bool = True, progress: bool = False, rd: str = "analytic",
+                 rd_source: str = "commanded") -> list[dict]:
     """Run all episodes as one batch (same duration: the longest; shorter ones stop early).
     Returns one result dict per episode: ``summary`` (DESIGN §5 keys) and ``trace`` (arrays) if recorded."""
     check_controller(controller)
     N = len(episodes)
     sim = BatchSim([e.world for e in episodes])
     sim.reset(rpy=[e.init_rpy for e in episodes], dz=[e.init_dz for e in episodes])
-    ctl = Controller(N, ctrl_cfg)
+    ctl = make_controller(controller, N, ctrl_cfg, rd=rd, rd_source=rd_source)
+    measured = getattr(ctl.rd, "source", None) == "measured"
     est = Estimator(estimator, sim, ctl.gait)
     est.reset()
     ctl.reset(est.state() if estimator == "ground-truth" else est.truth())
@@ -119,6 +114,8 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
         t = k * sim.dt
         cmd = cmd_full * min(1.0, t / 0.5)
         st = est.state()
+        if measured:
+            ctl.rd.measured_forces = sim.foot_contact_forces()
         tau = ctl.step(st, cmd)
         sim.step(tau, active=alive)
         if k % RECORD_EVERY == 0:
@@ -150,6 +147,7 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
         tr_i = {key: v[i] for key, v in trace.items()} if trace is not None else None
         summary = {
             "controller": controller, "estimator": estimator, "seed": e.seed,
+            "rd": (rd if controller != "vanilla-mpc" else None),
             "success": bool(np.isnan(fall_time[i])),
             "fall_time": None if np.isnan(fall_time[i]) else float(fall_time[i]),
             "mpc_solve_ms": float(np.median(stats.solve_s) * 1e3) if stats.solve_s else None,

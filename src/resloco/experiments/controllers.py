@@ -1,0 +1,34 @@
+"""Controllers by name (DESIGN §4): the nominal controller composed with residual modules."""
+
+from __future__ import annotations
+
+from resloco.control.controller import Controller, ControllerConfig
+from resloco.residual.dynamics import SOURCES, AnalyticResidual
+
+CONTROLLERS = ("vanilla-mpc", "res-dyn")
+"""Available now; res-all and the ablation variants arrive with the residual footstep module."""
+RD_KINDS = ("analytic",)
+"""Residual-dynamics implementations (``learned`` arrives with π_RD)."""
+
+
+def check_controller(name: str) -> str:
+    if name not in CONTROLLERS:
+        raise ValueError(f"controller {name!r} is not available; allowed: {', '.join(CONTROLLERS)}")
+    return name
+
+
+def check_rd(kind: str, source: str = "commanded") -> None:
+    if kind not in RD_KINDS:
+        raise ValueError(f"residual dynamics {kind!r} is not available; allowed: {', '.join(RD_KINDS)}")
+    if source not in SOURCES:
+        raise ValueError(f"residual force source {source!r} is not known; allowed: {', '.join(SOURCES)}")
+
+
+def make_controller(name: str, num_envs: int, cfg: ControllerConfig = ControllerConfig(), rd: str = "analytic",
+                    rd_source: str = "commanded", rd_cutoff: float = 10.0) -> Controller:
+    check_controller(name)
+    check_rd(rd, rd_source)
+    ctl = Controller(num_envs, cfg)
+    if name == "res-dyn":
+        ctl.rd = AnalyticResidual(num_envs, ctl.mass, ctl.inertia_b, dt=cfg.dt, fc=rd_cutoff, source=rd_source)
+    return ctl

@@ -1,0 +1,225 @@
+"""Robustness to payload and pushes (paper IV.B, Table II and Fig. 3), and the payload / push sweeps.
+
+``resloco experiment robustness``: trotting in place (zero command); a payload far forward on the head
+is attached at ``t_payload``; then a sequence of lateral and sagittal pushes. Roll-angle RMS per phase:
+A normal (1 s … t_payload), B with payload (t_payload + 0.5 s … first push), C disturbance (first push …
+end); "failed" where the robot fell. ``resloco experiment sweep``: success over payload mass × position
+and over push impulse, per controller, as tables and heat maps.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from resloco.experiments.episode import EpisodeConfig, run_episodes
+from resloco.experiments.report import write_json
+from resloco.sim.world import Push, WorldConfig
+
+PAPER_TABLE_II = {"vanilla-mpc": ("0.0211", "failed", "-"), "res-dyn": ("0.0223", "0.0266", "failed"),
+                  "res-all": ("0.0212", "0.0197", "0.0695")}
+"""Roll RMS (rad) per phase A / B / C from the paper's Table II."""
+
+
+@dataclass(frozen=True)
+class RobustnessScenario:
+    payload_mass: float = 6.0
+    payload_pos: tuple[float, float, float] = (0.25, 0.0, 0.05)
+    """On the head: 0.25 m ahead of the trunk origin (the trunk's front face is at 0.25 m)."""
+    t_payload: float = 3.0
+    push_force: float = 60.0
+    """Push magnitude (N); each push lasts ``push_duration``."""
+    push_duration: float = 0.2
+    t_pushes: tuple[float, ...] = (6.0, 7.5, 9.0, 10.5)
+    directions: tuple[tuple[float, float], ...] = ((0.0, 1.0), (0.0, -1.0), (1.0, 0.0), (-1.0, 0.0))
+    """Unit directions (x, y) of the pushes: lateral left, lateral right, forward, backward."""
+    duration: float = 12.0
+
+    def pushes(self) -> tuple[Push, ...]:
+        return tuple(Push(t, (self.push_force * dx, self.push_force * dy, 0.0), self.push_duration)
+                     for t, (dx, dy) in zip(self.t_pushes, self.directions))
+
+    def world(self) -> WorldConfig:
+        return WorldConfig(payload_mass=self.payload_mass, payload_pos=self.payload_pos,
+                           payload_at=self.t_payload, pushes=self.pushes())
+
+    def phases(self) -> dict[str, tuple[float, float]]:
+        return {"A": (1.0, self.t_payload), "B": (self.t_payload + 0.5, self.t_pushes[0]),
+                "C": (self.t_pushes[0], self.duration)}
+
+
+def phase_table(tr: dict, summary: dict, sc: RobustnessScenario) -> dict[str, str]:
+    """Roll RMS per phase, 'failed' for the phase in which it fell, '-' after."""
+    out, fell = {}, summary["fall_time"]
+    for name, (a, b) in sc.phases().items():
+        if fell is not None and fell < a:
+            out[name] = "-"
+        elif fell is not None and fell < b:
+            out[name] = "failed"
+        else:
+            sel = (tr["t"] >= a) & (tr["t"] < b)
+            out[name] = f"{np.sqrt(np.mean(tr['rpy'][sel, 0] ** 2)):.4f}"
+    return out
+
+
+def robustness_experiment(out: str = "runs/robustness", controllers=("vanilla-mpc", "res-dyn"),
+                          scenario: RobustnessScenario = RobustnessScenario()) -> dict:
+    os.makedirs(out, exist_ok=True)
+    ep = EpisodeConfig(world=scenario.world(), cmd=(0.0, 0.0, 0.0), duration=scenario.duration)
+    rows, traces = {}, {}
+    for name in controllers:
+        res = run_episodes([ep], controller=name, progress=True)[0]
+        tr, s = res["trace"], res["summary"]
+        rows[name] = {"phases": phase_table(tr, s, scenario), "summary": s,
+                      "pitch_rms_B": _rms(tr, "rpy", 1, *scenario.phases()["B"]),
+                      "height_err_B": _height_err(tr, *scenario.phases()["B"]),
+                      "drift_B": _drift(tr, *scenario.phases()["B"])}
+        traces[name] = tr
+        np.savez_compressed(os.path.join(out, f"trace_{name}.npz"), **tr)
+    write_json(os.path.join(out, "robustness.json"), {"scenario": scenario, "rows": rows})
+    md = _table_md(rows, scenario)
+    with open(os.path.join(out, "table2.md"), "w") as f:
+        f.write(md)
+    plot_fig3(traces, scenario, os.path.join(out, "fig3.png"))
+    print(md)
+    return rows
+
+
+def _rms(tr, key, i, a, b):
+    sel = (tr["t"] >= a) & (tr["t"] < b)
+    return float(np.sqrt(np.mean(tr[key][sel, i] ** 2))) if sel.any() else None
+
+
+def _height_err(tr, a, b):
+    from resloco.robots import go1
+
+    sel = (tr["t"] >= a) & (tr["t"] < b)
+    return float(np.mean(tr["p"][sel, 2]) - go1.NOMINAL_HEIGHT) if sel.any() else None
+
+
+def _drift(tr, a, b):
+    sel = np.flatnonzero((tr["t"] >= a) & (tr["t"] < b))
+    if sel.size < 2:
+        return None
+    return float(np.linalg.norm(tr["p"][sel[-1], :2] - tr["p"][sel[0], :2]) / (tr["t"][sel[-1]] - tr["t"][sel[0]]))
+
+
+def _f(v, nd=3):
+    return "-" if v is None else f"{v:.{nd}f}"
+
+
+def _table_md(rows: dict, sc: RobustnessScenario) -> str:
+    lines = [f"Payload {sc.payload_mass:g} kg at {sc.payload_pos} (trunk frame) from t = {sc.t_payload:g} s; "
+             f"pushes of {sc.push_force:g} N x {sc.push_duration:g} s at t = {', '.join(f'{t:g}' for t in sc.t_pushes)} s.",
+             "", "| controller | A normal | B payload | C disturbance | paper A / B / C | pitch RMS B | height err B (m) "
+             "| drift B (m/s) |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for name, r in rows.items():
+        p = r["phases"]
+        paper = " / ".join(PAPER_TABLE_II.get(name, ("-", "-", "-")))
+        lines.append(f"| {name} | {p['A']} | {p['B']} | {p['C']} | {paper} | {_f(r['pitch_rms_B'], 4)} | "
+                     f"{_f(r['height_err_B'])} | {_f(r['drift_B'])} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_fig3(traces: dict, sc: RobustnessScenario, path: str) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axs = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
+    for name, tr in traces.items():
+        axs[0].plot(tr["t"], tr["rpy"][:, 0], label=name, lw=1)
+    axs[0].set_ylabel("roll (rad)")
+    axs[0].legend(loc="upper left")
+    rd = next((tr for name, tr in traces.items() if name != "vanilla-mpc"), None)
+    if rd is not None:
+        for i, lab in zip(range(6, 9), ("v̇_x", "v̇_y", "v̇_z")):
+            axs[1].plot(rd["t"], rd["f_res"][:, i], label=lab, lw=1)
+        for i, lab in zip(range(9, 12), ("ω̇_x", "ω̇_y", "ω̇_z")):
+            axs[2].plot(rd["t"], rd["f_res"][:, i], label=lab, lw=1)
+        axs[1].set_ylabel("RD linear (m/s²)")
+        axs[2].set_ylabel("RD angular (rad/s²)")
+        axs[1].legend(loc="upper left", ncol=3, fontsize=8)
+        axs[2].legend(loc="upper left", ncol=3, fontsize=8)
+    for ax in axs:
+        ax.axvline(sc.t_payload, color="tab:orange", ls="--", lw=1)
+        for t in sc.t_pushes:
+            ax.axvspan(t, t + sc.push_duration, color="tab:red", alpha=0.25)
+    axs[0].set_title(f"{sc.payload_mass:g} kg head payload (dashed) and pushes (red)")
+    axs[-1].set_xlabel("t (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+PAYLOAD_POSITIONS = {"front": (0.25, 0.0, 0.05), "centre": (0.0, 0.0, 0.05), "rear": (-0.25, 0.0, 0.05),
+                     "left": (0.0, 0.12, 0.05), "right": (0.0, -0.12, 0.05)}
+PAYLOAD_MASSES = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0)
+PUSH_IMPULSES = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0)
+"""Push impulses (N s), applied over 0.1 s, laterally and sagittally."""
+
+
+def sweep_experiment(out: str = "runs/sweep", controllers=("vanilla-mpc", "res-dyn"), duration: float = 6.0) -> dict:
+    os.makedirs(out, exist_ok=True)
+    cells = [(m, pos) for pos in PAYLOAD_POSITIONS for m in PAYLOAD_MASSES]
+    pushes = [(imp, d) for d in ("lateral", "sagittal") for imp in PUSH_IMPULSES]
+    result: dict = {"payload": {}, "push": {}}
+    for name in controllers:
+        eps = [EpisodeConfig(world=WorldConfig(payload_mass=m, payload_pos=PAYLOAD_POSITIONS[pos], payload_at=1.0),
+                             cmd=(0.0, 0.0, 0.0), duration=duration) for m, pos in cells]
+        rs = run_episodes(eps, controller=name, record=False, progress=True)
+        result["payload"][name] = {f"{pos}:{m:g}": r["summary"]["success"] for (m, pos), r in zip(cells, rs)}
+        eps = [EpisodeConfig(world=WorldConfig(pushes=(Push(2.0, (imp * 10.0, 0.0, 0.0) if d == "sagittal"
+                                                           else (0.0, imp * 10.0, 0.0), 0.1),)),
+                             cmd=(0.0, 0.0, 0.0), duration=4.0) for imp, d in pushes]
+        rs = run_episodes(eps, controller=name, record=False, progress=True)
+        result["push"][name] = {f"{d}:{imp:g}": r["summary"]["success"] for (imp, d), r in zip(pushes, rs)}
+    write_json(os.path.join(out, "sweep.json"), result)
+    md = _sweep_md(result, controllers)
+    with open(os.path.join(out, "sweep.md"), "w") as f:
+        f.write(md)
+    _heatmap(result, controllers, os.path.join(out, "payload_heatmap.png"))
+    print(md)
+    return result
+
+
+def _sweep_md(result: dict, controllers) -> str:
+    lines = []
+    for name in controllers:
+        ok = result["payload"][name]
+        lines += [f"**{name}**: payload cells survived {sum(ok.values())} / {len(ok)}", "",
+                  "| position | " + " | ".join(f"{m:g} kg" for m in PAYLOAD_MASSES) + " |",
+                  "| --- |" + " --- |" * len(PAYLOAD_MASSES)]
+        for pos in PAYLOAD_POSITIONS:
+            lines.append(f"| {pos} | " + " | ".join("ok" if ok[f"{pos}:{m:g}"] else "fall" for m in PAYLOAD_MASSES) + " |")
+        pk = result["push"][name]
+        lines += ["", "| push | " + " | ".join(f"{i:g} N s" for i in PUSH_IMPULSES) + " |",
+                  "| --- |" + " --- |" * len(PUSH_IMPULSES)]
+        for d in ("lateral", "sagittal"):
+            lines.append(f"| {d} | " + " | ".join("ok" if pk[f"{d}:{i:g}"] else "fall" for i in PUSH_IMPULSES) + " |")
+        lines.append("")
+    return "\n".join(lines) + "\n"
+
+
+def _heatmap(result: dict, controllers, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axs = plt.subplots(1, len(controllers), figsize=(4.5 * len(controllers), 3.2), squeeze=False)
+    for ax, name in zip(axs[0], controllers):
+        ok = result["payload"][name]
+        grid = np.array([[ok[f"{pos}:{m:g}"] for m in PAYLOAD_MASSES] for pos in PAYLOAD_POSITIONS], dtype=float)
+        ax.imshow(grid, cmap="RdYlGn", vmin=0, vmax=1, aspect="auto")
+        ax.set_xticks(range(len(PAYLOAD_MASSES)), [f"{m:g}" for m in PAYLOAD_MASSES])
+        ax.set_yticks(range(len(PAYLOAD_POSITIONS)), list(PAYLOAD_POSITIONS))
+        ax.set_xlabel("payload (kg)")
+        ax.set_title(f"{name}: {int(grid.sum())}/{grid.size} survive")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
