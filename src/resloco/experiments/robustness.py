@@ -158,12 +158,12 @@ def plot_fig3(traces: dict, sc: RobustnessScenario, path: str) -> str:
 
 PAYLOAD_POSITIONS = {"front": (0.25, 0.0, 0.05), "centre": (0.0, 0.0, 0.05), "rear": (-0.25, 0.0, 0.05),
                      "left": (0.0, 0.12, 0.05), "right": (0.0, -0.12, 0.05)}
-PAYLOAD_MASSES = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0)
-PUSH_IMPULSES = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0)
+PAYLOAD_MASSES = (0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0)
+PUSH_IMPULSES = (0.0, 4.0, 8.0, 12.0, 16.0, 20.0)
 """Push impulses (N s), applied over 0.1 s, laterally and sagittally."""
 
 
-def sweep_experiment(out: str = "runs/sweep", controllers=("vanilla-mpc", "res-dyn"), duration: float = 6.0) -> dict:
+def sweep_experiment(out: str = "runs/sweep", controllers=("vanilla-mpc", "res-dyn"), duration: float = 10.0) -> dict:
     os.makedirs(out, exist_ok=True)
     cells = [(m, pos) for pos in PAYLOAD_POSITIONS for m in PAYLOAD_MASSES]
     pushes = [(imp, d) for d in ("lateral", "sagittal") for imp in PUSH_IMPULSES]

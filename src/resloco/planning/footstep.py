@@ -2,8 +2,10 @@
 
 Touchdown position of a swing leg, world frame (``_w``), for a leg touching down in ``t_left`` s:
 
-    p_td = p_base + v·t_left + R_z(ψ + ω_z*·T_st/2) · p_hip,h
+    p_td = p_base + v_des·t_left + R_z(ψ + ω_z*·T_st/2) · p_hip,h
            + v·T_st/2 + k_cp·(v − v_des) + (z/2g)·(v × ω_des) + δp_res
+
+(lateral part of v·T_st/2 damped, see ``raibert_lateral``)
 
 with v and v_des in the yaw-aligned frame rotated to world, the last cross term the centrifugal
 correction for turning. The feedback part (everything after the hip term) is clipped to ±``max_offset``.
@@ -23,7 +25,13 @@ GRAVITY = 9.81
 @dataclass(frozen=True)
 class FootstepConfig:
     k_cp: float = 0.03
-    """Capture-point feedback gain on (v − v_des) (s). √(z/g) ≈ 0.17 over-corrects when trotting in place."""
+    """Capture-point feedback gain on the sagittal (v − v_des) (s)."""
+    k_cp_lateral: float = 0.03
+    """Capture-point gain on the lateral (v − v_des) (s)."""
+    raibert_lateral: float = 0.6
+    """Scale c of the lateral Raibert term c·v_y·T_st/2 when no lateral speed is commanded: the full term
+    (c = 1) answers the trot's own lateral sway and sustains it, which costs most at speed. The scale
+    rises linearly towards 0.9 as the commanded lateral speed reaches 0.5 m/s."""
     max_offset: float = 0.3
     """Clip of the horizontal heuristic offset from the hip (m)."""
     hip_width_extra: float = 0.0
@@ -87,7 +95,15 @@ def plan_footholds(
     omega_des = np.zeros((N, 3))
     omega_des[:, 2] = wz
     centrifugal = 0.5 * (height / GRAVITY)[:, None] * np.cross(v, omega_des)
-    offset = 0.5 * t_stance * v + cfg.k_cp * (v - v_des_w) + centrifugal
+    # in the yaw-aligned frame: Raibert term (lateral part scaled) and capture-point feedback
+    v_h = np.einsum("nji,nj->ni", Rz, v)
+    e_h = v_h - np.einsum("nji,nj->ni", Rz, v_des_w)
+    off_h = 0.5 * t_stance * v_h
+    vy_des = np.abs(np.einsum("nji,nj->ni", Rz, v_des_w)[:, 1])
+    off_h[:, 1] *= cfg.raibert_lateral + (1.0 - cfg.raibert_lateral) * np.minimum(1.0, vy_des / 0.5) * 0.75
+    off_h[:, 0] += cfg.k_cp * e_h[:, 0]
+    off_h[:, 1] += cfg.k_cp_lateral * e_h[:, 1]
+    offset = np.einsum("nij,nj->ni", Rz, off_h) + centrifugal
     offset = np.clip(offset, -cfg.max_offset, cfg.max_offset)
     p = p + offset[:, None, :]
     if residual_w is not None:
