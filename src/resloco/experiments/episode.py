@@ -4,6 +4,8 @@ summary metrics of DESIGN.md §5.
 Metric definitions (refinements written down here):
 - ``rms_vel_error`` = sqrt(mean_t (e_vx² + e_vy² + e_ωz²)), v of the trunk in the yaw-aligned frame,
   sampled at 100 Hz from t = 1 s to the end or the fall; the command ramps in over the first 0.5 s.
+- ``rms_vel_error_cycle``: the same with the error averaged over one gait cycle (0.6 s) first, i.e.
+  tracking without the trot's own lateral sway (reported beside, not instead of, rms_vel_error).
 - ``rms_roll`` likewise over roll (roll* = 0).
 - A fall: a non-foot geom touches the ground, |roll| or |pitch| > 1 rad, or the trunk origin lower than
   half the nominal height above the terrain under it. Checked at 100 Hz.
@@ -177,8 +179,12 @@ def _tracking_metrics(tr: dict, fall_time: float, duration: float) -> dict:
         return {"rms_vel_error": None, "rms_roll": None, "rms_pitch": None, "est_vel_error": None}
     e = np.c_[tr["v_h"][sel, :2] - tr["cmd"][sel, :2], tr["omega"][sel, 2] - tr["cmd"][sel, 2]]
     ev = tr["v_est"][sel] - _world_vel(tr, sel)
+    # the same error averaged over one gait cycle (0.6 s): tracking without the trot's own sway
+    w = min(len(e), int(round(0.6 / (t[1] - t[0])))) if len(t) > 1 else 1
+    e_cycle = np.stack([np.convolve(e[:, i], np.ones(w) / w, mode="valid") for i in range(3)], axis=1)
     return {
         "rms_vel_error": float(np.sqrt((e**2).sum(axis=1).mean())),
+        "rms_vel_error_cycle": float(np.sqrt((e_cycle**2).sum(axis=1).mean())),
         "mean_vel_error": [float(v) for v in e.mean(axis=0)],
         "rms_roll": float(np.sqrt((tr["rpy"][sel, 0] ** 2).mean())),
         "rms_pitch": float(np.sqrt((tr["rpy"][sel, 1] ** 2).mean())),

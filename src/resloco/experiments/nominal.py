@@ -51,12 +51,13 @@ def _f(v, nd=3):
 
 
 def _markdown(r: dict, seeds: int) -> str:
-    lines = ["| command v_x, v_y, ω_z | success | rms_vel_error | mean error (v_x, v_y, ω_z) | rms_roll |",
-             "| --- | --- | --- | --- | --- |"]
+    lines = ["| command v_x, v_y, ω_z | success | rms_vel_error | rms_vel_error, cycle-averaged | "
+             "mean error (v_x, v_y, ω_z) | rms_roll |",
+             "| --- | --- | --- | --- | --- | --- |"]
     for c in r["commands"]:
         me = ", ".join(_f(v, 2) for v in c.get("mean_vel_error") or [])
         lines.append(f"| {', '.join(f'{v:g}' for v in c['cmd'])} | {c['success']} | {_f(c['rms_vel_error'])} | "
-                     f"{me} | {_f(c['rms_roll'])} |")
+                     f"{_f(c.get('rms_vel_error_cycle'))} | {me} | {_f(c['rms_roll'])} |")
     lines += ["", "| scenario | result |", "| --- | --- |"]
     for kind in ("rough", "stepped"):
         ev = [x["rms_vel_error"] for x in r[kind]["runs"] if x["rms_vel_error"] is not None]
