@@ -7,8 +7,10 @@ Metric definitions (refinements written down here):
 - ``rms_vel_error_cycle``: the same with the error averaged over one gait cycle (0.6 s) first, i.e.
   tracking without the trot's own lateral sway (reported beside, not instead of, rms_vel_error).
 - ``rms_roll`` likewise over roll (roll* = 0).
-- A fall: a non-foot geom touches the ground, |roll| or |pitch| > 1 rad, or the trunk origin lower than
-  half the nominal height above the terrain under it. Checked at 100 Hz.
+- A fall: a trunk, hip or thigh geom touches the ground, |roll| or |pitch| > 1 rad, or the trunk origin
+  lower than half the nominal height above the terrain under it. Checked at 100 Hz. A calf (shin) that
+  brushes a step edge while the robot stays up is not a fall; ``success_strict`` also counts it
+  (DESIGN's literal "any non-foot body"), and ``shin_contact_time`` says when it first happened.
 """
 
 from __future__ import annotations
@@ -102,6 +104,7 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
     n_ticks = int(round(dur.max() / sim.dt))
     alive = np.ones(N, dtype=bool)
     fall_time = np.full(N, np.nan)
+    shin_time = np.full(N, np.nan)
     keys = ("t", "p", "rpy", "v_h", "omega", "cmd", "stance", "phase", "foothold", "heuristic", "u", "tau",
             "f_res", "v_est", "qpos", "feet")
     tr: dict[str, list] = {k: [] for k in keys}
@@ -122,7 +125,8 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
         sim.step(tau, active=alive)
         if k % RECORD_EVERY == 0:
             truth = est.truth() if estimator != "ground-truth" else st
-            fallen = _fallen(sim, truth, terrains)
+            fallen, shin = _fallen(sim, truth, terrains)
+            shin_time[shin & alive & np.isnan(shin_time)] = t
             newly = fallen & alive
             fall_time[newly] = t
             alive &= ~fallen
@@ -152,6 +156,8 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
             "rd": (rd if controller != "vanilla-mpc" else None),
             "success": bool(np.isnan(fall_time[i])),
             "fall_time": None if np.isnan(fall_time[i]) else float(fall_time[i]),
+            "success_strict": bool(np.isnan(fall_time[i]) and np.isnan(shin_time[i])),
+            "shin_contact_time": None if np.isnan(shin_time[i]) else float(shin_time[i]),
             "mpc_solve_ms": float(np.median(stats.solve_s) * 1e3) if stats.solve_s else None,
             "mpc_build_ms": float(np.median(stats.build_s) * 1e3) if stats.build_s else None,
             "mpc_failures": int(stats.failures),
@@ -164,11 +170,13 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
     return results
 
 
-def _fallen(sim: BatchSim, st: RobotState, terrains) -> np.ndarray:
+def _fallen(sim: BatchSim, st: RobotState, terrains) -> tuple[np.ndarray, np.ndarray]:
+    """(fallen, shin contact), each (N,) bool."""
     ground = np.array([tc.height_at(np.array([p[0]]), np.array([p[1]]))[0] for tc, p in zip(terrains, st.p_w)])
     low = st.p_w[:, 2] - ground < 0.5 * go1.NOMINAL_HEIGHT
     tilt = (np.abs(st.rpy[:, 0]) > 1.0) | (np.abs(st.rpy[:, 1]) > 1.0)
-    return low | tilt | sim.bad_contact()
+    body, shin = sim.bad_contact()
+    return low | tilt | body, shin
 
 
 def _tracking_metrics(tr: dict, fall_time: float, duration: float) -> dict:

@@ -33,7 +33,8 @@ def nominal_experiment(out: str = "runs/nominal", duration: float = 10.0, seeds:
     report["commands"] = [dict(cmd=list(c), **r["summary"]) for c, r in zip(COMMANDS, run_episodes(eps, progress=True))]
     for kind in ("rough", "stepped"):
         rs = _terrain_batch(kind, 0.05, seeds, duration)
-        report[kind] = {"success_rate": float(np.mean([r["success"] for r in rs])), "runs": rs}
+        report[kind] = {"success_rate": float(np.mean([r["success"] for r in rs])),
+                        "success_rate_strict": float(np.mean([r["success_strict"] for r in rs])), "runs": rs}
     kf = run_episodes([EpisodeConfig(duration=duration)], estimator="kf")[0]["summary"]
     report["kf"] = kf
     pay = WorldConfig(payload_mass=6.0, payload_pos=(0.25, 0.0, 0.05), payload_at=2.0)
@@ -61,7 +62,8 @@ def _markdown(r: dict, seeds: int) -> str:
     lines += ["", "| scenario | result |", "| --- | --- |"]
     for kind in ("rough", "stepped"):
         ev = [x["rms_vel_error"] for x in r[kind]["runs"] if x["rms_vel_error"] is not None]
-        lines.append(f"| {kind} 5 cm, {seeds} seeds x 10 s at 0.5 m/s | success {100 * r[kind]['success_rate']:.0f} %, "
+        lines.append(f"| {kind} 5 cm, {seeds} seeds x 10 s at 0.5 m/s | success {100 * r[kind]['success_rate']:.0f} % "
+                     f"(strict, no shin contact either: {100 * r[kind]['success_rate_strict']:.0f} %), "
                      f"median rms_vel_error {_f(float(np.median(ev)) if ev else None)} |")
     k = r["kf"]
     lines.append(f"| KF estimator, flat, 0.5 m/s | success {k['success']}, rms_vel_error {_f(k['rms_vel_error'])}, "

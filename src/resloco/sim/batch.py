@@ -58,8 +58,10 @@ class BatchSim:
             self.leg_bias[i] = d.qfrc_bias[6:]
             self.imu[i] = d.sensordata
 
-    def bad_contact(self) -> np.ndarray:
-        return np.array([w.bad_contact() for w in self.worlds])
+    def bad_contact(self) -> tuple[np.ndarray, np.ndarray]:
+        """(body, shin) ground contacts per world, each (N,) bool; see World.bad_contact."""
+        out = np.array([w.bad_contact() for w in self.worlds], dtype=bool).reshape(self.num_envs, 2)
+        return out[:, 0], out[:, 1]
 
     def foot_contact_forces(self) -> np.ndarray:
         """Measured ground forces on the feet, world frame, (N, 4, 3) (from MuJoCo's contact solver)."""

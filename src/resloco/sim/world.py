@@ -112,6 +112,8 @@ class World:
         self.payload_id = m.body("payload").id
         self.foot_geoms = np.array([m.geom(leg).id for leg in go1.LEG_ORDER])
         self.ground_geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] == 0])
+        calves = {m.body(f"{leg}_calf").id for leg in go1.LEG_ORDER}
+        self.shin_geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] in calves])
         self._trunk_mass0 = float(m.body_mass[self.trunk_id])
         self._trunk_inertia0 = m.body_inertia[self.trunk_id].copy()
         self.payload_attached = False
@@ -161,16 +163,20 @@ class World:
                 f += p.force
         self.data.xfrc_applied[self.trunk_id, :3] = f
 
-    def bad_contact(self) -> bool:
-        """True if any non-foot robot geom touches the ground."""
+    def bad_contact(self) -> tuple[bool, bool]:
+        """(body, shin): whether a trunk / hip / thigh geom, and whether a calf (shin) geom, touches the
+        ground. Feet are allowed everywhere."""
         d = self.data
         if d.ncon == 0:
-            return False
+            return False, False
         g = d.contact.geom
         ground = np.isin(g, self.ground_geoms)
         other = np.where(ground[:, 0], g[:, 1], np.where(ground[:, 1], g[:, 0], -1))
-        other = other[other >= 0]
-        return bool(np.any(~np.isin(other, self.foot_geoms)))
+        other = other[(other >= 0) & ~np.isin(other, self.foot_geoms)]
+        if other.size == 0:
+            return False, False
+        shin = np.isin(other, self.shin_geoms)
+        return bool(np.any(~shin)), bool(np.any(shin))
 
     def total_mass(self) -> float:
         return float(self.model.body_mass[1:].sum())
