@@ -70,7 +70,7 @@ def test_footholds_symmetric_for_symmetric_state():
     np.testing.assert_allclose(p[0, 1], -p[1, 1], atol=1e-12)
     np.testing.assert_allclose(p[2, 1], -p[3, 1], atol=1e-12)
     # Raibert term: v·T/2 ahead of the hip, plus the capture-point feedback k·(v − v_des), plus v_des·t
-    expected_dx = 0.5 * 0.3 * 0.4 + 0.03 * (0.4 - 0.5) + 0.5 * 0.15
+    expected_dx = 0.5 * 0.3 * 0.4 + FootstepConfig().k_cp * (0.4 - 0.5) + 0.5 * 0.15
     assert p[0, 0] - 0.1881 == pytest.approx(expected_dx)
 
 

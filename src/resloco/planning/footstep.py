@@ -24,8 +24,10 @@ GRAVITY = 9.81
 
 @dataclass(frozen=True)
 class FootstepConfig:
-    k_cp: float = 0.03
-    """Capture-point feedback gain on the sagittal (v − v_des) (s)."""
+    k_cp: float = 0.05
+    """Capture-point feedback gain on the sagittal (v − v_des) (s). 0.05 lets the footholds follow a
+    load that pulls the robot forward (res-dyn holds a 6 kg head payload at 0.05, not at 0.03);
+    √(z/g) ≈ 0.17 over-corrects."""
     k_cp_lateral: float = 0.03
     """Capture-point gain on the lateral (v − v_des) (s)."""
     raibert_lateral: float = 0.6
