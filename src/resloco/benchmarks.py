@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import os
 import platform
 import time
 
@@ -117,4 +118,46 @@ def bench_control(num_worlds: int = 100, seconds: float = 1.0) -> dict:
         "bare_realtime_factor_" + str(num_worlds): float(num_worlds * seconds / bareN),
         "num_worlds": num_worlds,
         "simulated_seconds": seconds,
+    }
+
+
+def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 2, steps_per_env: int = 50) -> dict:
+    """End-to-end PPO throughput (collection + update) on the Table I mixed terrain, beside the bare
+    MuJoCo rate of the same worlds (no controller, no learning) measured in the same run."""
+    import tempfile
+
+    from resloco.learn.env import EnvConfig, ResidualFootstepEnv
+    from resloco.learn.train import PPOConfig, TrainConfig, train
+
+    env_cfg = EnvConfig(num_envs=num_envs, seed=123)
+    # bare physics of the same worlds (one process: the per-core rate, x workers for the machine)
+    env = ResidualFootstepEnv(env_cfg)
+    worlds = [(w.model, w.data) for w in env.sim.worlds]
+    n_phys = 200
+    t0 = time.perf_counter()
+    for _ in range(n_phys):
+        for m, d in worlds:
+            mujoco.mj_step(m, d)
+    bare = num_envs * n_phys / (time.perf_counter() - t0)
+    kinds = [w.cfg.terrain.kind for w in env.sim.worlds]
+    del env, worlds
+    cfg = TrainConfig(env=env_cfg, ppo=PPOConfig(num_steps_per_env=steps_per_env), iterations=iterations,
+                      workers=workers, save_every=10**9)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        train(cfg, tmp, progress=False)
+        wall = time.perf_counter() - t0
+        import csv
+
+        with open(os.path.join(tmp, "curve.csv")) as f:
+            rows = list(csv.DictReader(f))
+    per_it = [float(r["steps_per_s"]) for r in rows]
+    return {
+        "policy_steps_per_s": float(np.median(per_it)),
+        "physics_steps_per_s": float(bare),
+        "physics_steps_per_s_all_workers_estimate": float(bare * workers),
+        "bare_policy_step_equivalent_per_s": float(bare * workers / 10.0),
+        "num_envs": num_envs, "workers": workers, "steps_per_env": steps_per_env,
+        "terrain_mix": {k: kinds.count(k) for k in set(kinds)},
+        "wall_s_including_start_up": float(wall),
     }

@@ -66,10 +66,23 @@ def _parser() -> argparse.ArgumentParser:
     x.add_argument("--duration", type=float, default=10.0)
 
     b = sub.add_parser("bench", help="speed figures, each beside a baseline measured in the same run")
-    b.add_argument("what", nargs="?", default="control", choices=["control"])
+    b.add_argument("what", nargs="?", default="control", help="control | train")
     b.add_argument("--json", default=None)
     b.add_argument("--worlds", type=int, default=100)
     b.add_argument("--seconds", type=float, default=1.0)
+    b.add_argument("--workers", type=int, default=2)
+
+    t = sub.add_parser("train", help="train the residual footstep policy with PPO (rsl-rl-lib)")
+    t.add_argument("--out", default="runs/train")
+    t.add_argument("--iterations", type=int, default=500)
+    t.add_argument("--num-envs", type=int, default=100)
+    t.add_argument("--workers", type=int, default=2)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--save-every", type=int, default=5)
+    t.add_argument("--randomize-mpc-weights", action="store_true")
+    t.add_argument("--resume", action="store_true")
+    t.add_argument("--dataset", default=None, help="collect the residual-dynamics dataset into this folder")
+    t.add_argument("--dataset-max-samples", type=int, default=None, help="per worker")
     return p
 
 
@@ -147,12 +160,37 @@ def cmd_experiment(a) -> int:
     return 0
 
 
+def cmd_train(a) -> int:
+    from resloco.learn.env import EnvConfig
+    from resloco.learn.train import TrainConfig, train
+    from resloco.sim.randomize import RandomizationRanges
+
+    for flag, v, lo in (("--iterations", a.iterations, 1), ("--num-envs", a.num_envs, 1), ("--workers", a.workers, 1),
+                        ("--save-every", a.save_every, 1)):
+        if v < lo:
+            raise ValueError(f"{flag} {v} must be >= {lo}")
+    if a.workers > a.num_envs:
+        raise ValueError(f"--workers {a.workers} must not exceed --num-envs {a.num_envs}")
+    env = EnvConfig(num_envs=a.num_envs, seed=a.seed,
+                    ranges=RandomizationRanges(randomize_mpc_weights=a.randomize_mpc_weights),
+                    dataset_dir=a.dataset, dataset_max_samples=a.dataset_max_samples)
+    res = train(TrainConfig(env=env, iterations=a.iterations, workers=a.workers, save_every=a.save_every,
+                            seed=a.seed), a.out, resume=a.resume, progress=True)
+    print(json.dumps(res, indent=1))
+    return 0
+
+
 def cmd_bench(a) -> int:
-    from resloco.benchmarks import bench_control
+    from resloco.benchmarks import bench_control, bench_train
 
     if a.worlds < 1:
         raise ValueError(f"--worlds {a.worlds} must be >= 1")
-    out = bench_control(num_worlds=a.worlds, seconds=a.seconds)
+    if a.what == "control":
+        out = bench_control(num_worlds=a.worlds, seconds=a.seconds)
+    elif a.what == "train":
+        out = bench_train(num_envs=a.worlds, workers=a.workers)
+    else:
+        raise ValueError(f"bench {a.what!r} is not known; allowed: control, train")
     text = json.dumps(out, indent=1)
     print(text)
     if a.json:
@@ -165,7 +203,8 @@ def cmd_bench(a) -> int:
 def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
     try:
-        return {"run": cmd_run, "demo": cmd_demo, "bench": cmd_bench, "experiment": cmd_experiment}[a.command](a)
+        return {"run": cmd_run, "demo": cmd_demo, "bench": cmd_bench, "experiment": cmd_experiment,
+                "train": cmd_train}[a.command](a)
     except ValueError as e:
         print(f"resloco {a.command}: error: {e}", file=sys.stderr)
         return 2

@@ -116,7 +116,19 @@ class World:
         self.shin_geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] in calves])
         self._trunk_mass0 = float(m.body_mass[self.trunk_id])
         self._trunk_inertia0 = m.body_inertia[self.trunk_id].copy()
+        self._trunk_ipos0 = m.body_ipos[self.trunk_id].copy() - np.asarray(cfg.com_offset)
+        self._friction_geoms = np.r_[self.foot_geoms, self.ground_geoms]
+        self.payload_mass = cfg.payload_mass
         self.payload_attached = False
+
+    def randomize(self, friction: float, payload_mass: float, com_offset=(0.0, 0.0, 0.0)) -> None:
+        """Change friction, payload mass and trunk CoM offset in place (no recompilation); takes effect
+        at the next :meth:`reset`. The terrain and the payload position are compiled in."""
+        if friction <= 0:
+            raise ValueError(f"friction {friction} must be > 0")
+        self.model.geom_friction[self._friction_geoms, 0] = friction
+        self.payload_mass = float(payload_mass)
+        self.model.body_ipos[self.trunk_id] = self._trunk_ipos0 + np.asarray(com_offset)
 
     def reset(self, rpy=(0.0, 0.0, 0.0), dz: float = 0.0, joints: np.ndarray | None = None) -> None:
         """Place the robot standing above the terrain at the origin, legs at the home pose."""
@@ -141,7 +153,7 @@ class World:
         mujoco.mj_forward(m, d)
 
     def set_payload(self, on: bool) -> None:
-        m, mass = self.model, self.cfg.payload_mass
+        m, mass = self.model, self.payload_mass
         if on and mass > 0:
             m.body_mass[self.payload_id] = mass
             m.body_inertia[self.payload_id] = mass * 0.04**2 / 3 * np.ones(3)
@@ -155,7 +167,7 @@ class World:
 
     def apply_events(self, t: float) -> None:
         """Payload attachment and push forces at simulated time t (call before each step)."""
-        if not self.payload_attached and self.cfg.payload_mass != 0 and t >= self.cfg.payload_at:
+        if not self.payload_attached and self.payload_mass != 0 and t >= self.cfg.payload_at:
             self.set_payload(True)
         f = np.zeros(3)
         for p in self.cfg.pushes:

@@ -1,0 +1,209 @@
+"""Training environment for the residual footstep module π_RF: rsl_rl's ``VecEnv`` over batched worlds.
+
+One env step is one 100 Hz control tick: the policy's residual is applied, then the nominal controller
+(MPC solve + 10 leg-control / physics steps at 1 kHz) runs with the analytic residual dynamics.
+
+Action (16), in [−1, 1] after clipping, scaled to
+    δp_res (4 × 3, yaw-aligned frame) = a[0:12] · ``dp_scale`` (default ±(0.10, 0.10, 0.03) m),
+    δΦ_res (4)                         = a[12:16] · ``dphi_scale`` (default ±0.02 per tick, i.e. the
+    phase can run up to 3x faster or stop entirely).
+Observation (113), DESIGN §1: command (3), roll/pitch/yaw (3), body rate (3), joint positions and
+velocities at k, k−1, k−2 (72), heuristic footholds in the yaw-aligned frame relative to the trunk (12),
+phases (4), planned contact flags (4), joint torques (12). The actor normalises them empirically.
+Reward: r_alive (1 per tick, −10 on failure) + c₁·‖W(x* − x)‖ + c₂·‖τ‖ with c₁ = −0.5, c₂ = −0.005 and
+W = the MPC's state weights normalised to unit mean; x* is the MPC's reference at the first step.
+Failure: the fall test of the evaluation (trunk / hip / thigh contact, |roll| or |pitch| > 1 rad, trunk
+below half the nominal height). Time-outs (episode length, or leaving the terrain) are reported in
+``extras["time_outs"]`` so PPO bootstraps them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from resloco.control.controller import ControllerConfig
+from resloco.control.state import RobotState
+from resloco.experiments.controllers import make_controller
+from resloco.planning.footstep import yaw_rotation
+from resloco.robots import go1
+from resloco.sim.batch import BatchSim
+from resloco.sim.randomize import RandomizationRanges, episode_rng, sample_episode
+from resloco.sim.world import World, WorldConfig
+
+try:
+    from rsl_rl.env import VecEnv
+except ImportError:  # pragma: no cover - the package is a declared dependency
+    VecEnv = object  # type: ignore
+
+NUM_OBS = 113
+NUM_ACTIONS = 16
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    num_envs: int = 100
+    seed: int = 0
+    episode_length: int = 1000
+    """Ticks per episode (10 s at 100 Hz)."""
+    ranges: RandomizationRanges = field(default_factory=RandomizationRanges)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    dp_scale: tuple[float, float, float] = (0.10, 0.10, 0.03)
+    dphi_scale: float = 0.02
+    c_state: float = -0.5
+    c_torque: float = -0.005
+    r_alive: float = 1.0
+    r_fail: float = -10.0
+    terrain_size: float = 6.0
+    """Half-extent of each world's terrain (m); leaving it ends the episode as a time-out."""
+    rebuild_every: int = 5
+    """Rebuild a world with a fresh terrain every this many of its resets (terrain is compiled in)."""
+    dataset_dir: str | None = None
+    """Collect residual-dynamics samples (o_RD, f̂) here while training; None disables."""
+    dataset_max_samples: int | None = None
+    """Stop collecting after this many samples per writer (None: no limit)."""
+    dataset_chunk: int = 50_000
+    """Samples per on-disk chunk."""
+    writer_id: int = 0
+    """Dataset writer id (one per worker process)."""
+
+
+class ResidualFootstepEnv(VecEnv):
+    def __init__(self, cfg: EnvConfig = EnvConfig(), device: str = "cpu"):
+        self.cfg = cfg
+        self.num_envs = N = cfg.num_envs
+        self.num_actions = NUM_ACTIONS
+        self.max_episode_length = cfg.episode_length
+        self.device = device
+        self.episode_length_buf = torch.zeros(N, dtype=torch.long)
+        self._episode_count = np.zeros(N, dtype=np.int64)
+        self._params = [self._sample(i) for i in range(N)]
+        self.sim = BatchSim([self._world_config(p) for p in self._params])
+        self.ctl = make_controller("res-dyn", N, cfg.controller)
+        self.decimation = cfg.controller.decimation
+        self.cmd = np.zeros((N, 3))
+        self.q_hist = np.zeros((N, 3, 24))
+        self.tau = np.zeros((N, 12))
+        self.obs = np.zeros((N, NUM_OBS), dtype=np.float32)
+        w = cfg.controller.mpc.state_weights()
+        self._w = w / w.mean()
+        self.dataset = None
+        if cfg.dataset_dir is not None:
+            from resloco.learn.dataset import DatasetWriter
+
+            self.dataset = DatasetWriter(cfg.dataset_dir, cfg.writer_id, cfg.dataset_chunk, cfg.dataset_max_samples)
+        self._f_prev = np.zeros((N, 12))
+        self.reset_envs(np.ones(N, dtype=bool))
+
+    # -------------------------------------------------------------- randomisation
+    def _sample(self, i: int):
+        """Episode parameters of env i's current episode: deterministic in (seed, env, episode count)."""
+        rng = episode_rng(self.cfg.seed, int(i * 1_000_003 + self._episode_count[i]))
+        return sample_episode(rng, self.cfg.ranges)
+
+    def _world_config(self, p) -> WorldConfig:
+        from dataclasses import replace
+
+        terrain = replace(p.terrain, size=self.cfg.terrain_size)
+        return WorldConfig(terrain=terrain, friction=p.friction, payload_mass=p.payload_mass,
+                           payload_pos=(0.0, 0.0, 0.05), com_offset=tuple(p.com_offset))
+
+    def reset_envs(self, mask: np.ndarray) -> None:
+        idx = np.flatnonzero(mask)
+        for i in idx:
+            self._episode_count[i] += 1
+            p = self._sample(i)
+            self._params[i] = p
+            if self._episode_count[i] % self.cfg.rebuild_every == 0:
+                self.sim.worlds[i] = World(self._world_config(p))
+            else:
+                self.sim.worlds[i].randomize(friction=p.friction, payload_mass=p.payload_mass,
+                                             com_offset=tuple(p.com_offset))
+            self.cmd[i] = p.cmd
+        rpy = [tuple(self._params[i].init_rpy) for i in range(self.num_envs)]
+        dz = [float(self._params[i].init_dz) for i in range(self.num_envs)]
+        self.sim.reset(idx, rpy=rpy, dz=dz)
+        st = self._state()
+        self.ctl.reset(st, mask)
+        q = np.c_[self.sim.qpos[:, 7:], self.sim.qvel[:, 6:]]
+        self.q_hist[mask] = q[mask, None, :]
+        self.tau[mask] = 0.0
+        self._f_prev[mask] = 0.0
+        self.episode_length_buf[torch.as_tensor(mask)] = 0
+        self._compute_obs()
+
+    # -------------------------------------------------------------- VecEnv API
+    def _state(self) -> RobotState:
+        s = self.sim
+        return RobotState.from_mujoco(s.qpos, s.qvel, s.leg_bias)
+
+    def get_observations(self) -> TensorDict:
+        o = torch.from_numpy(self.obs.copy())
+        return TensorDict({"policy": o, "critic": o}, batch_size=[self.num_envs])
+
+    def step(self, actions: torch.Tensor):
+        a = np.clip(actions.detach().cpu().numpy().astype(float), -1.0, 1.0)
+        N = self.num_envs
+        dp = a[:, :12].reshape(N, 4, 3) * np.asarray(self.cfg.dp_scale)
+        self.ctl.set_footstep_residual(dp, a[:, 12:16] * self.cfg.dphi_scale)
+        for _ in range(self.decimation):
+            tau = self.ctl.step(self._state(), self.cmd)
+            self.sim.step(tau)
+        self.tau = tau
+        st = self._state()
+        f_hat = self.ctl.rd.value()
+        if self.dataset is not None:
+            o_rd = np.concatenate([st.rpy, st.omega_b, st.q, st.qd, tau, self._f_prev], axis=1)
+            ep = np.arange(N) * 1_000_003 + self._episode_count
+            self.dataset.add(o_rd, f_hat, ep, self.episode_length_buf.numpy())
+        self._f_prev = f_hat
+        failed, out = self._failed(st)
+        self.episode_length_buf += 1
+        timeout = (self.episode_length_buf.numpy() >= self.max_episode_length) | (out & ~failed)
+        reward = self._reward(st, failed)
+        done = failed | timeout
+        q = np.c_[self.sim.qpos[:, 7:], self.sim.qvel[:, 6:]]
+        self.q_hist = np.concatenate([q[:, None], self.q_hist[:, :2]], axis=1)
+        extras = {"time_outs": torch.from_numpy(timeout & ~failed),
+                  "log": {"/failure_rate": float(failed.mean()), "/vel_error": float(self._vel_err.mean())}}
+        if done.any():
+            self.reset_envs(done)
+        else:
+            self._compute_obs()
+        return (self.get_observations(), torch.from_numpy(reward.astype(np.float32)),
+                torch.from_numpy(done), extras)
+
+    # -------------------------------------------------------------- pieces
+    def _failed(self, st: RobotState):
+        terrains = [w.cfg.terrain for w in self.sim.worlds]
+        ground = np.array([t.height_at(np.array([p[0]]), np.array([p[1]]))[0] for t, p in zip(terrains, st.p_w)])
+        low = st.p_w[:, 2] - ground < 0.5 * go1.NOMINAL_HEIGHT
+        tilt = (np.abs(st.rpy[:, 0]) > 1.0) | (np.abs(st.rpy[:, 1]) > 1.0)
+        body, _ = self.sim.bad_contact()
+        out = np.abs(st.p_w[:, :2]).max(axis=1) > self.cfg.terrain_size - 0.5
+        return low | tilt | body, out
+
+    def _reward(self, st: RobotState, failed: np.ndarray) -> np.ndarray:
+        x, x_ref = self.ctl.x, self.ctl.x_ref
+        e = x_ref - x
+        e[:, 0:2] = 0.0  # position xy is integrated from the command; its error shows in velocity
+        e[:, 5] = 0.0
+        Rz = yaw_rotation(st.rpy[:, 2])
+        v_h = np.einsum("nji,nj->ni", Rz, st.v_w)
+        self._vel_err = np.linalg.norm(np.c_[v_h[:, :2] - self.cmd[:, :2], st.omega_b[:, 2] - self.cmd[:, 2]], axis=1)
+        r = (self.cfg.r_alive + self.cfg.c_state * np.linalg.norm(self._w * e, axis=1)
+             + self.cfg.c_torque * np.linalg.norm(self.tau, axis=1))
+        return np.where(failed, self.cfg.r_fail, r)
+
+    def _compute_obs(self) -> None:
+        st = self._state()
+        N = self.num_envs
+        Rz = yaw_rotation(st.rpy[:, 2])
+        rel = np.einsum("nji,nlj->nli", Rz, self.ctl.heuristic_w - st.p_w[:, None, :])
+        self.obs[:] = np.concatenate([
+            self.cmd, st.rpy * np.array([1.0, 1.0, 0.0]), st.omega_b, self.q_hist.reshape(N, 72),
+            rel.reshape(N, 12), self.ctl.gait.phase, self.ctl.gait.stance.astype(float), self.tau,
+        ], axis=1)

@@ -1,0 +1,239 @@
+"""`resloco train`: PPO (rsl-rl-lib) for the residual footstep module with Table IV's settings.
+
+Run folder: ``config.json`` (with seed and git revision), ``curve.csv`` (one row per PPO iteration),
+``checkpoint.pt`` (written atomically every ``save_every`` iterations and at the end), TensorBoard logs
+under ``tb/``. ``--resume`` continues from ``checkpoint.pt`` with its iteration count and curve.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from resloco.experiments.report import atomic_write, git_revision, write_json
+from resloco.learn.env import EnvConfig, ResidualFootstepEnv
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Table IV of the paper, plus raisimGymTorch-style defaults where the paper is silent."""
+
+    hidden_dims: tuple[int, ...] = (256, 128)
+    activation: str = "lrelu"
+    num_steps_per_env: int = 200
+    num_mini_batches: int = 4
+    num_learning_epochs: int = 4
+    learning_rate: float = 5e-4
+    gamma: float = 0.996
+    lam: float = 0.95
+    clip_param: float = 0.2
+    value_loss_coef: float = 0.5
+    entropy_coef: float = 0.0
+    max_grad_norm: float = 0.5
+    desired_kl: float = 0.01
+    init_std: float = 0.5
+
+    def rsl_rl(self) -> dict:
+        model = {"class_name": "MLPModel", "hidden_dims": list(self.hidden_dims), "activation": self.activation,
+                 "obs_normalization": True}
+        return {
+            "num_steps_per_env": self.num_steps_per_env,
+            "save_interval": 10**9,  # we checkpoint ourselves, atomically
+            "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
+            "multi_gpu": None,
+            "check_for_nan": True,
+            "logger": "tensorboard",
+            "algorithm": {"class_name": "PPO", "num_learning_epochs": self.num_learning_epochs,
+                          "num_mini_batches": self.num_mini_batches, "clip_param": self.clip_param,
+                          "gamma": self.gamma, "lam": self.lam, "value_loss_coef": self.value_loss_coef,
+                          "entropy_coef": self.entropy_coef, "learning_rate": self.learning_rate,
+                          "max_grad_norm": self.max_grad_norm, "schedule": "adaptive",
+                          "desired_kl": self.desired_kl},
+            "actor": {**model, "distribution_cfg": {"class_name": "GaussianDistribution",
+                                                    "init_std": self.init_std}},
+            "critic": dict(model),
+        }
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    env: EnvConfig = field(default_factory=EnvConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    iterations: int = 500
+    """PPO iterations; each is num_envs × num_steps_per_env policy steps (20 000 by default)."""
+    workers: int = 2
+    save_every: int = 5
+    seed: int = 0
+
+
+class _EpisodeStats:
+    """Episode returns / lengths / failures of the envs, from the step outputs."""
+
+    def __init__(self, n: int):
+        self.ret = np.zeros(n)
+        self.len = np.zeros(n)
+        self.done_ret: list[float] = []
+        self.done_len: list[float] = []
+        self.fails = 0
+        self.dones = 0
+
+    def update(self, rew, done, timeout) -> None:
+        self.ret += rew
+        self.len += 1
+        d = np.flatnonzero(done)
+        self.done_ret += self.ret[d].tolist()
+        self.done_len += self.len[d].tolist()
+        self.fails += int((done & ~timeout).sum())
+        self.dones += int(done.sum())
+        self.ret[d] = 0.0
+        self.len[d] = 0.0
+
+    def pop(self) -> dict:
+        out = {"mean_return": float(np.mean(self.done_ret)) if self.done_ret else float("nan"),
+               "mean_episode_length": float(np.mean(self.done_len)) if self.done_len else float("nan"),
+               "failure_rate": self.fails / max(self.dones, 1)}
+        self.done_ret, self.done_len, self.fails, self.dones = [], [], 0, 0
+        return out
+
+
+class _StatsEnv:
+    """Wraps a VecEnv to record episode statistics (rsl_rl's runner only sees rewards)."""
+
+    def __init__(self, env):
+        self.env = env
+        self.stats = _EpisodeStats(env.num_envs)
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def step(self, actions):
+        obs, rew, done, extras = self.env.step(actions)
+        self.stats.update(rew.numpy(), done.numpy(), extras["time_outs"].numpy())
+        return obs, rew, done, extras
+
+
+def make_env(cfg: TrainConfig):
+    if cfg.workers > 1:
+        from resloco.learn.workers import ParallelEnv
+
+        return ParallelEnv(cfg.env, workers=cfg.workers)
+    return ResidualFootstepEnv(cfg.env)
+
+
+def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = True) -> dict:
+    from rsl_rl.runners import OnPolicyRunner
+
+    os.makedirs(out, exist_ok=True)
+    ckpt = os.path.join(out, "checkpoint.pt")
+    if resume and not os.path.exists(ckpt):
+        raise ValueError(f"--resume: no checkpoint at {ckpt}")
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    write_json(os.path.join(out, "config.json"), {"train": cfg, "git": git_revision(), "seed": cfg.seed})
+    if resume:  # fresh episodes after a restart rather than a replay of the first ones
+        from dataclasses import replace
+
+        start_guess = int(torch.load(ckpt, weights_only=False, map_location="cpu")["iter"]) + 1
+        cfg = replace(cfg, env=replace(cfg.env, seed=cfg.env.seed + 7919 * start_guess))
+    env = _StatsEnv(make_env(cfg))
+    runner = OnPolicyRunner(env, cfg.ppo.rsl_rl(), log_dir=None, device="cpu")
+    env.obs_now = env.get_observations()
+    start = 0
+    if resume:
+        runner.load(ckpt)
+        start = runner.current_learning_iteration + 1
+    curve_path = os.path.join(out, "curve.csv")
+    rows = _read_curve(curve_path) if resume else []
+    rows = [r for r in rows if int(r["iteration"]) < start]
+    steps_per_it = cfg.env.num_envs * cfg.ppo.num_steps_per_env
+    writer = None
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(os.path.join(out, "tb"))
+    except ImportError:
+        pass
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.iterations, initial=start, desc="PPO", unit="it")
+    t0 = time.time()
+    try:
+        for it in range(start, cfg.iterations):
+            t_it = time.time()
+            losses = _iteration(runner, env, cfg.ppo.num_steps_per_env)
+            stats = env.stats.pop()
+            dt = time.time() - t_it
+            rows.append({"iteration": it, "policy_steps": (it + 1) * steps_per_it,
+                         "steps_per_s": steps_per_it / dt, **stats,
+                         **{f"loss_{k}": float(v) for k, v in losses.items()}})
+            if writer is not None:
+                for k, v in rows[-1].items():
+                    if k != "iteration":
+                        writer.add_scalar(f"train/{k}", float(v), it)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(ret=f"{stats['mean_return']:.1f}", fail=f"{stats['failure_rate']:.2f}")
+            if (it + 1) % cfg.save_every == 0 or it + 1 == cfg.iterations:
+                _save(runner, ckpt, it)
+                _write_curve(curve_path, rows)
+    finally:
+        if bar is not None:
+            bar.close()
+        if hasattr(env.env, "close"):
+            env.env.close()
+        elif getattr(env.env, "dataset", None) is not None:
+            env.env.dataset.flush()
+        if writer is not None:
+            writer.close()
+    return {"iterations": cfg.iterations, "wall_s": time.time() - t0, "curve": curve_path, "checkpoint": ckpt}
+
+
+def _iteration(runner, env, num_steps: int) -> dict:
+    """One PPO iteration: collect num_steps per env, then update (rsl_rl's algorithm, our loop)."""
+    alg = runner.alg
+    alg.train_mode()
+    obs = env.obs_now
+    with torch.inference_mode():
+        for _ in range(num_steps):
+            actions = alg.act(obs)
+            obs, rewards, dones, extras = env.step(actions)
+            alg.process_env_step(obs, rewards, dones, extras)
+        alg.compute_returns(obs)
+    env.obs_now = obs
+    return alg.update()
+
+
+def _save(runner, path: str, it: int) -> None:
+    runner.current_learning_iteration = it
+    atomic_write(path, lambda tmp: runner.save(tmp))
+
+
+def _write_curve(path: str, rows: list[dict]) -> None:
+    def w(tmp):
+        with open(tmp, "w", newline="") as f:
+            wr = csv.DictWriter(f, fieldnames=list(rows[0]))
+            wr.writeheader()
+            wr.writerows(rows)
+
+    if rows:
+        atomic_write(path, w)
+
+
+def _read_curve(path: str) -> list[dict]:
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def load_config(out: str) -> dict:
+    with open(os.path.join(out, "config.json")) as f:
+        return json.load(f)

@@ -1,0 +1,95 @@
+"""Split one VecEnv over worker processes (``--workers``), so both cores step worlds during collection.
+
+Each worker owns a :class:`ResidualFootstepEnv` with a slice of the envs and its own seed; the main
+process only concatenates numpy arrays (and runs the PPO update while the workers wait).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from dataclasses import replace
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from resloco.learn.env import NUM_ACTIONS, EnvConfig, ResidualFootstepEnv
+
+try:
+    from rsl_rl.env import VecEnv
+except ImportError:  # pragma: no cover
+    VecEnv = object  # type: ignore
+
+
+def _worker(conn, cfg: EnvConfig) -> None:
+    torch.set_num_threads(1)
+    env = ResidualFootstepEnv(cfg)
+    conn.send(env.obs.copy())
+    while True:
+        cmd, arg = conn.recv()
+        if cmd == "step":
+            obs, rew, done, extras = env.step(torch.from_numpy(arg))
+            conn.send((obs["policy"].numpy(), rew.numpy(), done.numpy(), extras["time_outs"].numpy(),
+                       {k: float(v) for k, v in extras["log"].items()}))
+        elif cmd == "close":
+            if env.dataset is not None:
+                env.dataset.flush()
+            conn.close()
+            return
+
+
+def split_counts(num_envs: int, workers: int) -> list[int]:
+    base, extra = divmod(num_envs, workers)
+    return [base + (1 if i < extra else 0) for i in range(workers)]
+
+
+class ParallelEnv(VecEnv):
+    def __init__(self, cfg: EnvConfig, workers: int = 2, device: str = "cpu"):
+        if workers < 1 or workers > cfg.num_envs:
+            raise ValueError(f"workers {workers} must be between 1 and num_envs={cfg.num_envs}")
+        self.cfg = cfg
+        self.num_envs = cfg.num_envs
+        self.num_actions = NUM_ACTIONS
+        self.max_episode_length = cfg.episode_length
+        self.device = device
+        self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)
+        ctx = mp.get_context("spawn")
+        self.counts = split_counts(cfg.num_envs, workers)
+        self.bounds = np.cumsum([0] + self.counts)
+        self.conns, self.procs = [], []
+        for k, n in enumerate(self.counts):
+            parent, child = ctx.Pipe()
+            p = ctx.Process(target=_worker, args=(child, replace(cfg, num_envs=n, seed=cfg.seed * 1000 + k,
+                                                                     writer_id=k)), daemon=True)
+            p.start()
+            self.conns.append(parent)
+            self.procs.append(p)
+        self.obs = np.concatenate([c.recv() for c in self.conns], axis=0)
+
+    def get_observations(self) -> TensorDict:
+        o = torch.from_numpy(self.obs.copy())
+        return TensorDict({"policy": o, "critic": o}, batch_size=[self.num_envs])
+
+    def step(self, actions: torch.Tensor):
+        a = actions.detach().cpu().numpy()
+        for k, c in enumerate(self.conns):
+            c.send(("step", a[self.bounds[k]:self.bounds[k + 1]]))
+        parts = [c.recv() for c in self.conns]
+        self.obs = np.concatenate([p[0] for p in parts])
+        rew = np.concatenate([p[1] for p in parts])
+        done = np.concatenate([p[2] for p in parts])
+        to = np.concatenate([p[3] for p in parts])
+        self.episode_length_buf += 1
+        self.episode_length_buf[torch.from_numpy(done)] = 0
+        logs = {k: float(np.mean([p[4][k] for p in parts])) for k in parts[0][4]}
+        return (self.get_observations(), torch.from_numpy(rew), torch.from_numpy(done),
+                {"time_outs": torch.from_numpy(to), "log": logs})
+
+    def close(self) -> None:
+        for c in self.conns:
+            try:
+                c.send(("close", None))
+            except (BrokenPipeError, OSError):
+                pass
+        for p in self.procs:
+            p.join(timeout=5)

@@ -1,0 +1,91 @@
+"""Training-environment contract, a smoke PPO run, and the checkpoint / resume round trip."""
+
+import csv
+import os
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from resloco.learn.env import NUM_ACTIONS, NUM_OBS, EnvConfig, ResidualFootstepEnv
+from resloco.learn.train import PPOConfig, TrainConfig, train
+from resloco.sim.randomize import RandomizationRanges
+
+FLAT = RandomizationRanges(terrain_kinds=("flat",), terrain_probs=(1.0,))
+
+
+def test_env_contract_shapes_dtypes_and_determinism():
+    cfg = EnvConfig(num_envs=3, seed=5, ranges=FLAT)
+    a, b = ResidualFootstepEnv(cfg), ResidualFootstepEnv(cfg)
+    oa, ob = a.get_observations()["policy"], b.get_observations()["policy"]
+    assert oa.shape == (3, NUM_OBS) and oa.dtype == torch.float32
+    torch.testing.assert_close(oa, ob)
+    act = torch.zeros(3, NUM_ACTIONS)
+    for _ in range(5):
+        oa, ra, da, ea = a.step(act)
+        ob, rb, db, eb = b.step(act)
+    torch.testing.assert_close(oa["policy"], ob["policy"])
+    torch.testing.assert_close(ra, rb)
+    assert ra.shape == (3,) and da.dtype == torch.bool and ea["time_outs"].dtype == torch.bool
+    assert torch.isfinite(oa["policy"]).all() and torch.isfinite(ra).all()
+    c = ResidualFootstepEnv(replace(cfg, seed=6))
+    assert not torch.allclose(c.get_observations()["policy"], a.get_observations()["policy"])
+
+
+def test_time_out_is_not_a_failure_and_failure_is_not_a_time_out():
+    cfg = EnvConfig(num_envs=2, seed=0, episode_length=3,
+                    ranges=replace(FLAT, cmd_vel=((0, 0), (0, 0), (0, 0)), init_rpy_deg=((0, 0),) * 3))
+    env = ResidualFootstepEnv(cfg)
+    # env 1: turn the robot upside down, so it fails at the next check
+    d = env.sim.worlds[1].data
+    d.qpos[3:7] = [0.0, 1.0, 0.0, 0.0]
+    env.sim.qpos[1] = d.qpos
+    outs = [env.step(torch.zeros(2, NUM_ACTIONS)) for _ in range(3)]
+    _, r1, d1, e1 = outs[0]
+    assert bool(d1[1]) and not bool(e1["time_outs"][1]) and float(r1[1]) == cfg.r_fail
+    _, _, d3, e3 = outs[2]
+    assert bool(d3[0]) and bool(e3["time_outs"][0])
+    # action bounds: out-of-range actions are clipped to the documented residual bounds
+    env.step(torch.full((2, NUM_ACTIONS), 5.0))
+    np.testing.assert_allclose(env.ctl.dp_res_h[0], np.broadcast_to(cfg.dp_scale, (4, 3)))
+    np.testing.assert_allclose(env.ctl.dphi_res[0], cfg.dphi_scale)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_smoke_training_checkpoint_and_resume(tmp_path, workers):
+    cfg = TrainConfig(env=EnvConfig(num_envs=4, seed=1, ranges=FLAT), ppo=PPOConfig(num_steps_per_env=8),
+                      iterations=2, workers=workers, save_every=1)
+    out = str(tmp_path / "run")
+    train(cfg, out, progress=False)
+    ck = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)
+    assert ck["iter"] == 1
+    w0 = {k: v.clone() for k, v in ck["actor_state_dict"].items()}
+    train(replace(cfg, iterations=4), out, resume=True, progress=False)
+    ck2 = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)
+    assert ck2["iter"] == 3
+    with open(os.path.join(out, "curve.csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["iteration"]) for r in rows] == [0, 1, 2, 3]
+    changed = any(not torch.equal(w0[k], ck2["actor_state_dict"][k]) for k in w0)
+    assert changed  # PPO really updated the policy
+    with pytest.raises(ValueError, match="resume"):
+        train(cfg, str(tmp_path / "empty"), resume=True, progress=False)
+
+
+def test_dataset_is_collected_in_chunks(tmp_path):
+    from resloco.learn.dataset import OBS_RD_DIM, dataset_size, load_dataset
+
+    root = str(tmp_path / "ds")
+    env = ResidualFootstepEnv(EnvConfig(num_envs=2, seed=0, ranges=FLAT, dataset_dir=root, dataset_chunk=10))
+    for _ in range(12):
+        env.step(torch.zeros(2, NUM_ACTIONS))
+    env.dataset.flush()
+    n, nbytes = dataset_size(root)
+    assert n == 24 and nbytes > 0
+    ds = load_dataset(root)
+    assert ds["obs_rd"].shape == (24, OBS_RD_DIM) and ds["label"].shape == (24, 12)
+    assert np.isfinite(ds["obs_rd"]).all()
+    # the previous filtered residual in o_RD is the label of the previous tick of the same env
+    env0 = ds["episode"] == ds["episode"][0]
+    np.testing.assert_allclose(ds["obs_rd"][env0][1:, 42:54], ds["label"][env0][:-1], atol=1e-6)
