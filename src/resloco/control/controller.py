@@ -13,6 +13,7 @@ from typing import Protocol
 import numpy as np
 
 from resloco.control.mpc import ConvexMPC, MPCConfig
+from resloco.control.srbd import cross, rotate, rotate_t
 from resloco.control.state import RobotState
 from resloco.control.swing import swing_reference
 from resloco.planning.footstep import FootstepConfig, plan_footholds, yaw_rotation
@@ -118,12 +119,12 @@ class Controller:
     # ------------------------------------------------------------------ helpers
     def _feet_world(self, state: RobotState) -> np.ndarray:
         pb = go1.foot_position_b(state.q.reshape(-1, 4, 3))
-        return state.p_w[:, None, :] + np.einsum("nij,nlj->nli", state.R_wb, pb)
+        return state.p_w[:, None, :] + rotate(state.R_wb, pb)
 
     def srb_state(self, state: RobotState) -> np.ndarray:
         """x = [p_CoM, rpy, v_CoM, ω_b] of the nominal model (its CoM, not the payload-shifted one)."""
-        com_w = np.einsum("nij,j->ni", state.R_wb, self.com_b)
-        v_com = state.v_w + np.einsum("nij,nj->ni", state.R_wb, np.cross(state.omega_b, self.com_b))
+        com_w = state.R_wb @ self.com_b
+        v_com = state.v_w + rotate(state.R_wb, cross(state.omega_b, self.com_b))
         return np.concatenate([state.p_w + com_w, state.rpy, v_com, state.omega_b], axis=1)
 
     def _reference(self, x0: np.ndarray, cmd: np.ndarray) -> np.ndarray:
@@ -147,7 +148,7 @@ class Controller:
         qL = state.q.reshape(N, 4, 3)
         pb = go1.foot_position_b(qL)
         J = go1.foot_jacobian_b(qL)
-        feet_w = state.p_w[:, None, :] + np.einsum("nij,nlj->nli", state.R_wb, pb)
+        feet_w = state.p_w[:, None, :] + rotate(state.R_wb, pb)
         self.feet_w = feet_w
         x = self.srb_state(state)
         self.x = x
@@ -195,21 +196,19 @@ class Controller:
     def _leg_torques(self, state: RobotState, qL, pb, J) -> np.ndarray:
         cfg, gait = self.cfg, self.gait
         R = state.R_wb
-        Rt = np.swapaxes(R, 1, 2)
         qdL = state.qd.reshape(-1, 4, 3)
-        vb = np.einsum("nlij,nlj->nli", J, qdL)
+        vb = np.matmul(J, qdL[..., None])[..., 0]
         # swing: Cartesian PD on the foot relative to the trunk, trunk frame
         p_des_w, v_des_w = swing_reference(self.liftoff_w, self.foothold_w, gait.phase, cfg.swing_height,
                                            cfg.gait.t_swing, cfg.swing_xy_end,
                                            cfg.swing_xy_start)
-        p_des_b = np.einsum("nij,nlj->nli", Rt, p_des_w - state.p_w[:, None, :])
-        v_des_b = np.einsum("nij,nlj->nli", Rt, v_des_w - state.v_w[:, None, :]) - np.cross(
-            state.omega_b[:, None, :], p_des_b)
+        p_des_b = rotate_t(R, p_des_w - state.p_w[:, None, :])
+        v_des_b = rotate_t(R, v_des_w - state.v_w[:, None, :]) - cross(state.omega_b[:, None, :], p_des_b)
         F_swing = self.kp * (p_des_b - pb) + self.kd * (v_des_b - vb)
         # stance: the foot pushes the ground with −u (u = ground force on the robot, world frame)
-        F_stance = -np.einsum("nij,nlj->nli", Rt, self.u_w)
+        F_stance = -rotate_t(R, self.u_w)
         F = np.where(gait.stance[..., None], F_stance, F_swing)
-        tau = np.einsum("nlji,nlj->nli", J, F).reshape(-1, 12)
+        tau = np.matmul(F[..., None, :], J)[..., 0, :].reshape(-1, 12)  # Jᵀ F per leg
         if cfg.compensate_legs:
             bias = state.leg_bias if cfg.stance_bias else state.leg_bias * np.repeat(~gait.stance, 3, axis=1)
             tau = tau + bias + go1.JOINT_DAMPING * state.qd + go1.JOINT_FRICTIONLOSS * np.tanh(state.qd / 0.05)

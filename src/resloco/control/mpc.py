@@ -100,6 +100,7 @@ class ConvexMPC:
         j = k[None, :].astype(float)
         C = np.stack([self.a, self.a * j, self.b, self.b * j])
         self.C = C
+        self.Ct = np.ascontiguousarray(np.swapaxes(C, 1, 2))
         self.S = np.einsum("tkj,ukl->tujl", C, C).reshape(16, H, H)  # S[t,u] = C_tᵀ C_u
         self.last_u = np.zeros((num_envs, 4, 3))
         self.last_u[..., 2] = mass * 9.81 / 4
@@ -169,12 +170,13 @@ class ConvexMPC:
         IR = self.inertia_inv @ np.swapaxes(R, 1, 2)  # (N, 3, 3)
         M = np.zeros((N, 4, 12, 4, 3))
         M[:, 0, 6:9] = (np.eye(3) / self.mass)[None, :, None, :]
-        M[:, 0, 9:12] = np.einsum("nik,nlkc->nilc", IR, skew(r))
+        M[:, 0, 9:12] = np.matmul(IR[:, None], skew(r)).transpose(0, 2, 1, 3)
         M[:, 1, 9:12] = (-self.cfg.dt * IR @ skew(v_ref_w))[:, :, None, :]
         Mphi = euler_rate_map(x0[:, 3:6])
-        M[:, 2:4, 0:3] = M[:, 0:2, 6:9]
-        M[:, 2:4, 3:6] = np.einsum("nij,ntjlc->ntilc", Mphi, M[:, 0:2, 9:12])
-        return M.reshape(N, 4, 12, 12), Mphi
+        M[:, 2:4, 0:3] = M[:, 0:2, 6:9]  # A_c maps v̇ rows to ṗ rows and ω̇ rows (via M(φ)) to φ̇ rows
+        M = M.reshape(N, 4, 12, 12)
+        M[:, 2:4, 3:6] = np.matmul(Mphi[:, None], M[:, 0:2, 9:12])
+        return M, Mphi
 
     def free_response(self, x0: np.ndarray, Mphi: np.ndarray, f_res: np.ndarray) -> np.ndarray:
         """X_free (N, H, 12): the state trajectory with u = 0 (gravity and residual only)."""
@@ -207,9 +209,9 @@ class ConvexMPC:
         M, Mphi = self.input_matrices(x0, feet_w, x_ref[:, 0, 6:9])
         e = self.free_response(x0, Mphi, f_res) - x_ref  # (N, H, 12)
         QM = self.Qbar[:12, None] * M  # (N, 4, 12, 12)
-        P = np.einsum("ntca,nucb->ntuab", M, QM).reshape(N, 16, 12, 12)  # M_tᵀ Q M_u
-        E = np.einsum("tkj,nkc->ntjc", self.C, e)
-        f_full = 2.0 * np.einsum("ntca,ntjc->nja", QM, E)
+        P = np.matmul(np.swapaxes(M, 2, 3)[:, :, None], QM[:, None]).reshape(N, 16, 12, 12)  # M_tᵀ Q M_u
+        E = np.matmul(self.Ct[None], e[:, None])  # (N, 4, H, 12): E_t = C_tᵀ e
+        f_full = 2.0 * np.matmul(E, QM).sum(axis=1)
         f_full = f_full.reshape(N, 12 * H)
         build_s = (time.perf_counter() - t0) / N
         out = self.last_u.copy()

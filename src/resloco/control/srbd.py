@@ -55,6 +55,27 @@ def euler_rate_map(rpy: np.ndarray) -> np.ndarray:
     return M
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b over the last axis with broadcasting (cheaper than np.cross for small batched arrays)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def rotate(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R·v for R (N, 3, 3) and v (N, 3) or (N, L, 3)."""
+    if v.ndim == 2:
+        return np.matmul(R, v[..., None])[..., 0]
+    return np.matmul(v, np.swapaxes(R, -1, -2))
+
+
+def rotate_t(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rᵀ·v for R (N, 3, 3) and v (N, 3) or (N, L, 3)."""
+    if v.ndim == 2:
+        return np.matmul(v[:, None, :], R)[:, 0]
+    return np.matmul(v, R)
+
+
 def skew(v: np.ndarray) -> np.ndarray:
     """[v]× for v (..., 3) -> (..., 3, 3)."""
     S = np.zeros(v.shape + (3,))

@@ -49,7 +49,8 @@ class BatchSim:
             if active is not None and not active[i]:
                 continue
             d = w.data
-            w.apply_events(self.t[i])
+            if w.has_events:
+                w.apply_events(self.t[i])
             d.ctrl[:] = tau[i]
             mujoco.mj_step(w.model, d)
             self.t[i] += self.dt

@@ -165,6 +165,11 @@ class World:
         m.body_inertia[self.trunk_id] = self._trunk_inertia0 * scale
         self.payload_attached = on
 
+    @property
+    def has_events(self) -> bool:
+        """Whether :meth:`apply_events` can change anything (a pending payload, or pushes)."""
+        return bool(self.cfg.pushes) or (not self.payload_attached and self.payload_mass != 0)
+
     def apply_events(self, t: float) -> None:
         """Payload attachment and push forces at simulated time t (call before each step)."""
         if not self.payload_attached and self.payload_mass != 0 and t >= self.cfg.payload_at:
