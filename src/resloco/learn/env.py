@@ -57,6 +57,8 @@ class EnvConfig:
     c_torque: float = -0.005
     r_alive: float = 1.0
     r_fail: float = -10.0
+    cmd_ramp: float = 1.0
+    """Seconds over which a freshly sampled command ramps in from zero (a joystick, not a step)."""
     terrain_size: float = 6.0
     """Half-extent of each world's terrain (m); leaving it ends the episode as a time-out."""
     rebuild_every: int = 5
@@ -85,6 +87,7 @@ class ResidualFootstepEnv(VecEnv):
         self.ctl = make_controller("res-dyn", N, cfg.controller)
         self.decimation = cfg.controller.decimation
         self.cmd = np.zeros((N, 3))
+        self.cmd_now = np.zeros((N, 3))
         self.q_hist = np.zeros((N, 3, 24))
         self.tau = np.zeros((N, 12))
         self.obs = np.zeros((N, NUM_OBS), dtype=np.float32)
@@ -149,8 +152,9 @@ class ResidualFootstepEnv(VecEnv):
         N = self.num_envs
         dp = a[:, :12].reshape(N, 4, 3) * np.asarray(self.cfg.dp_scale)
         self.ctl.set_footstep_residual(dp, a[:, 12:16] * self.cfg.dphi_scale)
+        cmd = self.cmd_now = self._command()
         for _ in range(self.decimation):
-            tau = self.ctl.step(self._state(), self.cmd)
+            tau = self.ctl.step(self._state(), cmd)
             self.sim.step(tau)
         self.tau = tau
         st = self._state()
@@ -177,6 +181,13 @@ class ResidualFootstepEnv(VecEnv):
                 torch.from_numpy(done), extras)
 
     # -------------------------------------------------------------- pieces
+    def _command(self) -> np.ndarray:
+        """The episode's command, ramped in over ``cmd_ramp`` seconds. Shape: (N, 3)."""
+        if self.cfg.cmd_ramp <= 0:
+            return self.cmd
+        t = self.episode_length_buf.numpy() * self.cfg.controller.mpc_period
+        return self.cmd * np.minimum(1.0, t / self.cfg.cmd_ramp)[:, None]
+
     def _failed(self, st: RobotState):
         terrains = [w.cfg.terrain for w in self.sim.worlds]
         ground = np.array([t.height_at(np.array([p[0]]), np.array([p[1]]))[0] for t, p in zip(terrains, st.p_w)])
@@ -193,7 +204,8 @@ class ResidualFootstepEnv(VecEnv):
         e[:, 5] = 0.0
         Rz = yaw_rotation(st.rpy[:, 2])
         v_h = np.einsum("nji,nj->ni", Rz, st.v_w)
-        self._vel_err = np.linalg.norm(np.c_[v_h[:, :2] - self.cmd[:, :2], st.omega_b[:, 2] - self.cmd[:, 2]], axis=1)
+        cmd = self.cmd_now
+        self._vel_err = np.linalg.norm(np.c_[v_h[:, :2] - cmd[:, :2], st.omega_b[:, 2] - cmd[:, 2]], axis=1)
         r = (self.cfg.r_alive + self.cfg.c_state * np.linalg.norm(self._w * e, axis=1)
              + self.cfg.c_torque * np.linalg.norm(self.tau, axis=1))
         return np.where(failed, self.cfg.r_fail, r)
@@ -204,6 +216,6 @@ class ResidualFootstepEnv(VecEnv):
         Rz = yaw_rotation(st.rpy[:, 2])
         rel = np.einsum("nji,nlj->nli", Rz, self.ctl.heuristic_w - st.p_w[:, None, :])
         self.obs[:] = np.concatenate([
-            self.cmd, st.rpy * np.array([1.0, 1.0, 0.0]), st.omega_b, self.q_hist.reshape(N, 72),
+            self._command(), st.rpy * np.array([1.0, 1.0, 0.0]), st.omega_b, self.q_hist.reshape(N, 72),
             rel.reshape(N, 12), self.ctl.gait.phase, self.ctl.gait.stance.astype(float), self.tau,
         ], axis=1)
