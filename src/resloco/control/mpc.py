@@ -18,6 +18,7 @@ with w_u‖u‖² the optimum lets the body sag by the force it saves, 5-17 % of
 from __future__ import annotations
 
 import time
+from collections import OrderedDict, deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -75,14 +76,29 @@ class MPCConfig:
 
 @dataclass
 class MPCStats:
+    """Solve counts, and the per-QP build / solve times of the most recent ``keep`` solves (bounded, so
+    long training runs do not accumulate them)."""
+
     solves: int = 0
     failures: int = 0
-    build_s: list = field(default_factory=list)
-    solve_s: list = field(default_factory=list)
+    keep: int = 200_000
+    build_s: deque = field(default_factory=deque)
+    solve_s: deque = field(default_factory=deque)
+
+    def record(self, build: float, solve: float) -> None:
+        self.solves += 1
+        self.build_s.append(build)
+        self.solve_s.append(solve)
+        if len(self.build_s) > self.keep:
+            self.build_s.popleft()
+            self.solve_s.popleft()
 
 
 class ConvexMPC:
     """Batched condensed MPC; one QP per env per call."""
+
+    PATTERN_CACHE = 128
+    """Contact patterns whose index sets and Hessian tables are kept (LRU)."""
 
     def __init__(self, num_envs: int, mass: float, inertia_b: np.ndarray, cfg: MPCConfig = MPCConfig()):
         self.cfg = cfg
@@ -107,7 +123,7 @@ class ConvexMPC:
         self._warm: list = [None] * num_envs
         self._warm_key: list = [None] * num_envs
         self._cons_cache: dict = {}
-        self._pattern_cache: dict = {}
+        self._pattern_cache: OrderedDict = OrderedDict()
         self.stats = MPCStats()
 
     def reset(self, mask: np.ndarray | None = None) -> None:
@@ -121,25 +137,29 @@ class ConvexMPC:
     def _pattern(self, key: bytes, contact: np.ndarray):
         """Everything that depends only on the contact pattern (H, 4), cached: index sets of the stance
         variables, the constant part of the Hessian (S tables pre-scaled by 2), the constraints."""
-        pat = self._pattern_cache.get(key)
-        if pat is None and key not in self._pattern_cache:
-            js, ls = np.nonzero(contact)
-            nf = js.size
-            if nf == 0:
-                self._pattern_cache[key] = None
-                return None
-            J3 = np.repeat(js, 3)
-            L3 = (3 * ls[:, None] + np.arange(3)).ravel()
-            S4sub = 2.0 * self.S[:, J3[:, None], J3[None, :]]
-            first = np.flatnonzero(js == 0)
-            # regularise towards the gravity-compensating share, m·g / (#stance legs), not towards 0
-            counts = contact.sum(axis=1)[js]
-            u_nom = np.zeros((nf, 3))
-            u_nom[:, 2] = self.mass * 9.81 / counts
-            f_nom = -2.0 * self.cfg.w_u * u_nom.ravel()
-            pat = (nf, first, ls[first], S4sub, L3[:, None], L3[None, :], 12 * J3 + L3, f_nom,
-                   self._constraints(nf))
-            self._pattern_cache[key] = pat
+        cache = self._pattern_cache
+        if key in cache:
+            cache.move_to_end(key)
+            return cache[key]
+        js, ls = np.nonzero(contact)
+        nf = js.size
+        if nf == 0:
+            cache[key] = None
+            return None
+        J3 = np.repeat(js, 3)
+        L3 = (3 * ls[:, None] + np.arange(3)).ravel()
+        S4sub = 2.0 * self.S[:, J3[:, None], J3[None, :]]
+        first = np.flatnonzero(js == 0)
+        # regularise towards the gravity-compensating share, m·g / (#stance legs), not towards 0
+        counts = contact.sum(axis=1)[js]
+        u_nom = np.zeros((nf, 3))
+        u_nom[:, 2] = self.mass * 9.81 / counts
+        f_nom = -2.0 * self.cfg.w_u * u_nom.ravel()
+        pat = (nf, first, ls[first], S4sub, L3[:, None], L3[None, :], 12 * J3 + L3, f_nom,
+               self._constraints(nf))
+        cache[key] = pat
+        if len(cache) > self.PATTERN_CACHE:  # phase residuals make many patterns: keep the recent ones
+            cache.popitem(last=False)
         return pat
 
     def _constraints(self, nf: int):
@@ -231,9 +251,7 @@ class ConvexMPC:
             t2 = time.perf_counter()
             u, ok, active = qp.solve(cfg.solver, Hqp, fqp, A, lb, ub, lA, uA, warm)
             t3 = time.perf_counter()
-            self.stats.solves += 1
-            self.stats.build_s.append(build_s + (t2 - t1))
-            self.stats.solve_s.append(t3 - t2)
+            self.stats.record(build_s + (t2 - t1), t3 - t2)
             if not ok or not np.all(np.isfinite(u)):
                 self.stats.failures += 1
                 continue  # keep last good forces
