@@ -51,16 +51,20 @@ def check_estimator(name: str) -> str:
 
 
 class Estimator:
-    """Ground truth, or the linear KF (IMU orientation + gyro, KF position/velocity)."""
+    """Ground truth, or the estimator a real Go1 could run: IMU orientation and gyro, the momentum-
+    observer contact detector (fused with the gait plan), and the linear KF for position and velocity."""
 
     def __init__(self, kind: str, sim: BatchSim, gait):
         self.kind = check_estimator(kind)
         self.sim, self.gait = sim, gait
-        self.kf = None
+        self.kf = self.detector = None
+        self.contact = np.ones((sim.num_envs, 4), dtype=bool)
         if kind == "kf":
+            from resloco.estimation.contact import MomentumContactDetector
             from resloco.estimation.kalman import LinearKF
 
             self.kf = LinearKF(sim.num_envs, dt=sim.dt)
+            self.detector = MomentumContactDetector(sim.num_envs, dt=sim.dt)
 
     def truth(self) -> RobotState:
         s = self.sim
@@ -71,6 +75,7 @@ class Estimator:
             st = self.truth()
             feet = st.p_w[:, None] + np.einsum("nij,nlj->nli", st.R_wb, go1.foot_position_b(st.q.reshape(-1, 4, 3)))
             self.kf.reset(st.p_w, st.v_w, feet)
+            self.detector.reset()
 
     def state(self) -> RobotState:
         if self.kf is None:
@@ -79,7 +84,8 @@ class Estimator:
         R = matrix_from_quat(s.imu[:, 9:13])
         gyro, acc = s.imu[:, 3:6], s.imu[:, 0:3]
         q, qd = s.qpos[:, 7:], s.qvel[:, 6:]
-        p, v = self.kf.update(R, gyro, acc, q, qd, self.gait.stance.astype(float))
+        self.contact, _ = self.detector.update(q, qd, s.tau, R, planned_contact=self.gait.stance, acc_b=acc)
+        p, v = self.kf.update(R, gyro, acc, q, qd, self.detector.contact_prob)
         return RobotState(p_w=p.copy(), R_wb=R, rpy=rpy_from_matrix(R), v_w=v.copy(), omega_b=gyro.copy(),
                           q=q.copy(), qd=qd.copy(), leg_bias=s.leg_bias.copy())
 
