@@ -68,7 +68,7 @@ def _brute_force_qp(mpc, x0, x_ref, feet, contact, f_res):
     js, ls = np.nonzero(contact[0])
     cols = [(j, leg, c) for j, leg in zip(js, ls) for c in range(3)]
     xs, x = [], x0[0].copy()
-    for k in range(H):
+    for _ in range(H):
         x = A @ x + d
         xs.append(x)
     X_free = np.concatenate(xs)

@@ -112,8 +112,10 @@ def _f(v, nd=3):
 
 def _table_md(rows: dict, sc: RobustnessScenario) -> str:
     lines = [f"Payload {sc.payload_mass:g} kg at {sc.payload_pos} (trunk frame) from t = {sc.t_payload:g} s; "
-             f"pushes of {sc.push_force:g} N x {sc.push_duration:g} s at t = {', '.join(f'{t:g}' for t in sc.t_pushes)} s.",
-             "", "| controller | A normal | B payload | C disturbance | paper A / B / C | pitch RMS B | height err B (m) "
+             f"pushes of {sc.push_force:g} N x {sc.push_duration:g} s at t = "
+             f"{', '.join(f'{t:g}' for t in sc.t_pushes)} s.",
+             "", "| controller | A normal | B payload | C disturbance | paper A / B / C | pitch RMS B "
+             "| height err B (m) "
              "| drift B (m/s) |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for name, r in rows.items():
         p = r["phases"]
@@ -195,7 +197,8 @@ def _sweep_md(result: dict, controllers) -> str:
                   "| position | " + " | ".join(f"{m:g} kg" for m in PAYLOAD_MASSES) + " |",
                   "| --- |" + " --- |" * len(PAYLOAD_MASSES)]
         for pos in PAYLOAD_POSITIONS:
-            lines.append(f"| {pos} | " + " | ".join("ok" if ok[f"{pos}:{m:g}"] else "fall" for m in PAYLOAD_MASSES) + " |")
+            cells = " | ".join("ok" if ok[f"{pos}:{m:g}"] else "fall" for m in PAYLOAD_MASSES)
+            lines.append(f"| {pos} | {cells} |")
         pk = result["push"][name]
         lines += ["", "| push | " + " | ".join(f"{i:g} N s" for i in PUSH_IMPULSES) + " |",
                   "| --- |" + " --- |" * len(PUSH_IMPULSES)]

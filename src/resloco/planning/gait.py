@@ -85,7 +85,8 @@ class GaitScheduler:
 
     def contact_plan(self, horizon: int, dt: float) -> np.ndarray:
         """Planned contact at t + k·dt for k = 0 … horizon-1 (nominal phase rate; a segment that ends
-        inside the horizon is followed by the other one, so horizon·dt must be shorter than a segment). Shape: (N, horizon, 4) bool."""
+        inside the horizon is followed by the other one, so horizon·dt must be shorter than a segment).
+        Shape: (N, horizon, 4) bool."""
         if GAITS[self.cfg.name] is None:
             return np.ones((self.num_envs, horizon, 4), dtype=bool)
         t = np.arange(horizon)[None, :, None] * dt  # (1, H, 1)

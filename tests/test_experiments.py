@@ -1,0 +1,27 @@
+import numpy as np
+import pytest
+
+from resloco.experiments.robustness import RobustnessScenario, phase_table
+from resloco.sim.world import Push
+
+
+def test_phase_table_marks_the_phase_of_the_fall():
+    sc = RobustnessScenario()
+    t = np.arange(0, sc.duration, 0.01)
+    rpy = np.zeros((len(t), 3))
+    rpy[:, 0] = 0.02
+    tr = {"t": t, "rpy": rpy}
+    assert phase_table(tr, {"fall_time": None}, sc) == {"A": "0.0200", "B": "0.0200", "C": "0.0200"}
+    fell_b = phase_table(tr, {"fall_time": sc.t_payload + 1.0}, sc)
+    assert fell_b == {"A": "0.0200", "B": "failed", "C": "-"}
+    fell_c = phase_table(tr, {"fall_time": sc.t_pushes[0] + 1.0}, sc)
+    assert fell_c["C"] == "failed" and fell_c["B"] == "0.0200"
+
+
+def test_pushes_of_the_scenario():
+    sc = RobustnessScenario(push_force=50.0)
+    pushes = sc.pushes()
+    assert [p.force for p in pushes] == [(0.0, 50.0, 0.0), (0.0, -50.0, 0.0), (50.0, 0.0, 0.0), (-50.0, 0.0, 0.0)]
+    assert Push.parse("4,0,60,0,0.1") == Push(4.0, (0.0, 60.0, 0.0), 0.1)
+    with pytest.raises(ValueError, match="4,0"):
+        Push.parse("4,0")
