@@ -89,3 +89,37 @@ def test_dataset_is_collected_in_chunks(tmp_path):
     # the previous filtered residual in o_RD is the label of the previous tick of the same env
     env0 = ds["episode"] == ds["episode"][0]
     np.testing.assert_allclose(ds["obs_rd"][env0][1:, 42:54], ds["label"][env0][:-1], atol=1e-6)
+
+
+def test_deployed_policy_matches_the_trained_actor(tmp_path):
+    """PolicyFootstepResidual (numpy in, numpy out) gives the rsl_rl actor's deterministic action."""
+    from rsl_rl.runners import OnPolicyRunner
+
+    from resloco.residual.footstep import PolicyFootstepResidual
+
+    cfg = TrainConfig(env=EnvConfig(num_envs=4, seed=2, ranges=FLAT), ppo=PPOConfig(num_steps_per_env=8),
+                      iterations=1, workers=1, save_every=1)
+    out = str(tmp_path / "run")
+    train(cfg, out, progress=False)
+    env = ResidualFootstepEnv(cfg.env)
+    runner = OnPolicyRunner(env, cfg.ppo.rsl_rl(), log_dir=None, device="cpu")
+    runner.load(os.path.join(out, "checkpoint.pt"))
+    actor = runner.get_inference_policy()
+    obs = env.get_observations()
+    with torch.inference_mode():
+        ref = actor(obs).numpy()
+    pol = PolicyFootstepResidual(os.path.join(out, "checkpoint.pt"), 4)
+    np.testing.assert_allclose(pol.action(obs["policy"].numpy()), ref, atol=1e-5)
+
+
+def test_res_all_runs_closed_loop_from_a_checkpoint(tmp_path):
+    from resloco.experiments.episode import EpisodeConfig, run_episodes
+
+    cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=3, ranges=FLAT), ppo=PPOConfig(num_steps_per_env=4),
+                      iterations=1, workers=1, save_every=1)
+    out = str(tmp_path / "run")
+    train(cfg, out, progress=False)
+    res = run_episodes([EpisodeConfig(cmd=(0.3, 0, 0), duration=1.0)], controller="res-all",
+                       policy=os.path.join(out, "checkpoint.pt"))[0]
+    assert np.isfinite(res["trace"]["foothold"]).all()
+    assert res["summary"]["controller"] == "res-all"

@@ -35,7 +35,8 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("run", help="simulate one episode and write summary.json, traces, plots")
-    r.add_argument("--controller", default="vanilla-mpc", help="vanilla-mpc | res-dyn")
+    r.add_argument("--controller", default="vanilla-mpc", help="vanilla-mpc | res-dyn | res-all")
+    r.add_argument("--policy", default=None, help="res-all: π_RF checkpoint (default: the shipped one)")
     r.add_argument("--rd", default="analytic", help="residual dynamics: analytic (learned: later)")
     r.add_argument("--rd-source", default="commanded", help="forces in the analytic residual: commanded | measured")
     r.add_argument("--terrain", default="flat", help="flat | rough | stepped | stairs")
@@ -121,7 +122,7 @@ def cmd_run(a) -> int:
     ep = EpisodeConfig(world=world, cmd=_floats(a.cmd, 3, "--cmd"), duration=_positive(a.duration, "--duration"),
                        seed=a.seed)
     res = run_episodes([ep], controller=a.controller, estimator=a.estimator, progress=sys.stderr.isatty(),
-                       rd=a.rd, rd_source=a.rd_source)[0]
+                       rd=a.rd, rd_source=a.rd_source, policy=a.policy)[0]
     write_run(res, ep, a.out, video=a.video, argv=sys.argv[1:])
     print(json.dumps(res["summary"], indent=1))
     return 0

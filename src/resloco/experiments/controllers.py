@@ -5,8 +5,10 @@ from __future__ import annotations
 from resloco.control.controller import Controller, ControllerConfig
 from resloco.residual.dynamics import SOURCES, AnalyticResidual
 
-CONTROLLERS = ("vanilla-mpc", "res-dyn")
-"""Available now; res-all and the ablation variants arrive with the residual footstep module."""
+CONTROLLERS = ("vanilla-mpc", "res-dyn", "res-all")
+"""Available now; the ablation variants arrive later."""
+DEFAULT_POLICY = "checkpoints/res_footstep/checkpoint.pt"
+"""π_RF used by res-all unless another checkpoint is given."""
 RD_KINDS = ("analytic",)
 """Residual-dynamics implementations (``learned`` arrives with π_RD)."""
 
@@ -25,10 +27,17 @@ def check_rd(kind: str, source: str = "commanded") -> None:
 
 
 def make_controller(name: str, num_envs: int, cfg: ControllerConfig = ControllerConfig(), rd: str = "analytic",
-                    rd_source: str = "commanded", rd_cutoff: float = 10.0) -> Controller:
+                    rd_source: str = "commanded", rd_cutoff: float = 10.0, policy: str | None = None) -> Controller:
+    """The named controller. res-all carries its π_RF as ``ctl.footstep_policy`` (the episode runner
+    feeds it at 100 Hz); the others have ``footstep_policy = None``."""
     check_controller(name)
     check_rd(rd, rd_source)
     ctl = Controller(num_envs, cfg)
-    if name == "res-dyn":
+    ctl.footstep_policy = None
+    if name == "res-all":
+        from resloco.residual.footstep import PolicyFootstepResidual
+
+        ctl.footstep_policy = PolicyFootstepResidual(policy or DEFAULT_POLICY, num_envs)
+    if name in ("res-dyn", "res-all"):
         ctl.rd = AnalyticResidual(num_envs, ctl.mass, ctl.inertia_b, dt=cfg.dt, fc=rd_cutoff, source=rd_source)
     return ctl

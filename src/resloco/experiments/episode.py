@@ -25,6 +25,7 @@ from resloco.control.srbd import matrix_from_quat, rpy_from_matrix
 from resloco.control.state import RobotState
 from resloco.experiments.controllers import check_controller, make_controller
 from resloco.planning.footstep import yaw_rotation
+from resloco.residual.footstep import scale_action
 from resloco.robots import go1
 from resloco.sim.batch import BatchSim
 from resloco.sim.world import WorldConfig
@@ -93,14 +94,15 @@ class Estimator:
 def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
                  ctrl_cfg: ControllerConfig = ControllerConfig(), estimator: str = "ground-truth",
                  record: bool = True, progress: bool = False, rd: str = "analytic",
-                 rd_source: str = "commanded") -> list[dict]:
+                 rd_source: str = "commanded", policy: str | None = None) -> list[dict]:
     """Run all episodes as one batch (same duration: the longest; shorter ones stop early).
     Returns one result dict per episode: ``summary`` (DESIGN §5 keys) and ``trace`` (arrays) if recorded."""
     check_controller(controller)
     N = len(episodes)
     sim = BatchSim([e.world for e in episodes])
     sim.reset(rpy=[e.init_rpy for e in episodes], dz=[e.init_dz for e in episodes])
-    ctl = make_controller(controller, N, ctrl_cfg, rd=rd, rd_source=rd_source)
+    ctl = make_controller(controller, N, ctrl_cfg, rd=rd, rd_source=rd_source, policy=policy)
+    pol = ctl.footstep_policy
     measured = getattr(ctl.rd, "source", None) == "measured"
     est = Estimator(estimator, sim, ctl.gait)
     est.reset()
@@ -127,6 +129,12 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
         st = est.state()
         if measured:
             ctl.rd.measured_forces = sim.foot_contact_forces()
+        if pol is not None and k % ctl.cfg.decimation == 0:  # π_RF at 100 Hz, as in training
+            if k == 0:
+                pol.obs.reset(st.q, st.qd)
+            else:
+                pol.obs.push(st.q, st.qd)
+            ctl.set_footstep_residual(*scale_action(pol.action(pol.obs.build(cmd, st, ctl, sim.tau))))
         tau = ctl.step(st, cmd)
         sim.step(tau, active=alive)
         if k % RECORD_EVERY == 0:

@@ -39,8 +39,14 @@ try:
 except ImportError:  # pragma: no cover - the package is a declared dependency
     VecEnv = object  # type: ignore
 
-NUM_OBS = 113
-NUM_ACTIONS = 16
+from resloco.residual.footstep import (
+    DP_SCALE,
+    DPHI_SCALE,
+    NUM_ACTIONS,
+    NUM_OBS,
+    ObservationBuilder,
+    scale_action,
+)
 
 
 @dataclass(frozen=True)
@@ -51,8 +57,8 @@ class EnvConfig:
     """Ticks per episode (10 s at 100 Hz)."""
     ranges: RandomizationRanges = field(default_factory=RandomizationRanges)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
-    dp_scale: tuple[float, float, float] = (0.10, 0.10, 0.03)
-    dphi_scale: float = 0.02
+    dp_scale: tuple[float, float, float] = DP_SCALE
+    dphi_scale: float = DPHI_SCALE
     c_state: float = -0.5
     c_torque: float = -0.005
     r_alive: float = 1.0
@@ -88,7 +94,7 @@ class ResidualFootstepEnv(VecEnv):
         self.decimation = cfg.controller.decimation
         self.cmd = np.zeros((N, 3))
         self.cmd_now = np.zeros((N, 3))
-        self.q_hist = np.zeros((N, 3, 24))
+        self.obs_builder = ObservationBuilder(N)
         self.tau = np.zeros((N, 12))
         self.obs = np.zeros((N, NUM_OBS), dtype=np.float32)
         w = cfg.controller.mpc.state_weights()
@@ -131,8 +137,7 @@ class ResidualFootstepEnv(VecEnv):
         self.sim.reset(idx, rpy=rpy, dz=dz)
         st = self._state()
         self.ctl.reset(st, mask)
-        q = np.c_[self.sim.qpos[:, 7:], self.sim.qvel[:, 6:]]
-        self.q_hist[mask] = q[mask, None, :]
+        self.obs_builder.reset(self.sim.qpos[:, 7:], self.sim.qvel[:, 6:], mask)
         self.tau[mask] = 0.0
         self._f_prev[mask] = 0.0
         self.episode_length_buf[torch.as_tensor(mask)] = 0
@@ -148,10 +153,9 @@ class ResidualFootstepEnv(VecEnv):
         return TensorDict({"policy": o, "critic": o}, batch_size=[self.num_envs])
 
     def step(self, actions: torch.Tensor):
-        a = np.clip(actions.detach().cpu().numpy().astype(float), -1.0, 1.0)
         N = self.num_envs
-        dp = a[:, :12].reshape(N, 4, 3) * np.asarray(self.cfg.dp_scale)
-        self.ctl.set_footstep_residual(dp, a[:, 12:16] * self.cfg.dphi_scale)
+        dp, dphi = scale_action(actions.detach().cpu().numpy().astype(float), self.cfg.dp_scale, self.cfg.dphi_scale)
+        self.ctl.set_footstep_residual(dp, dphi)
         cmd = self.cmd_now = self._command()
         for _ in range(self.decimation):
             tau = self.ctl.step(self._state(), cmd)
@@ -169,8 +173,7 @@ class ResidualFootstepEnv(VecEnv):
         timeout = (self.episode_length_buf.numpy() >= self.max_episode_length) | (out & ~failed)
         reward = self._reward(st, failed)
         done = failed | timeout
-        q = np.c_[self.sim.qpos[:, 7:], self.sim.qvel[:, 6:]]
-        self.q_hist = np.concatenate([q[:, None], self.q_hist[:, :2]], axis=1)
+        self.obs_builder.push(self.sim.qpos[:, 7:], self.sim.qvel[:, 6:])
         extras = {"time_outs": torch.from_numpy(timeout & ~failed),
                   "log": {"/failure_rate": float(failed.mean()), "/vel_error": float(self._vel_err.mean())}}
         if done.any():
@@ -211,11 +214,4 @@ class ResidualFootstepEnv(VecEnv):
         return np.where(failed, self.cfg.r_fail, r)
 
     def _compute_obs(self) -> None:
-        st = self._state()
-        N = self.num_envs
-        Rz = yaw_rotation(st.rpy[:, 2])
-        rel = np.einsum("nji,nlj->nli", Rz, self.ctl.heuristic_w - st.p_w[:, None, :])
-        self.obs[:] = np.concatenate([
-            self._command(), st.rpy * np.array([1.0, 1.0, 0.0]), st.omega_b, self.q_hist.reshape(N, 72),
-            rel.reshape(N, 12), self.ctl.gait.phase, self.ctl.gait.stance.astype(float), self.tau,
-        ], axis=1)
+        self.obs[:] = self.obs_builder.build(self._command(), self._state(), self.ctl, self.tau)
