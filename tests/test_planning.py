@@ -6,8 +6,11 @@ from resloco.planning.footstep import FootstepConfig, plan_footholds
 from resloco.planning.gait import GaitConfig, GaitScheduler
 
 
+TROT = GaitConfig("trot", 0.3, 0.3, settle_time=0.0)
+
+
 def test_trot_phases_alternate_diagonals():
-    g = GaitScheduler(1, GaitConfig("trot", 0.3, 0.3))
+    g = GaitScheduler(1, TROT)
     assert g.stance[0].tolist() == [True, False, False, True]
     for _ in range(300):
         g.step(0.001)
@@ -16,7 +19,7 @@ def test_trot_phases_alternate_diagonals():
 
 
 def test_phase_residual_advances_the_leg():
-    a, b = GaitScheduler(1), GaitScheduler(1)
+    a, b = GaitScheduler(1, TROT), GaitScheduler(1, TROT)
     a.step(0.01)
     b.step(0.01, dphi=np.array([[0.1, 0, 0, 0]]))
     assert b.phase[0, 0] == pytest.approx(a.phase[0, 0] + 0.1)
@@ -24,7 +27,7 @@ def test_phase_residual_advances_the_leg():
 
 
 def test_contact_plan_switches_when_segment_ends():
-    g = GaitScheduler(1)
+    g = GaitScheduler(1, TROT)
     for _ in range(250):  # 50 ms of stance left for FL/RR
         g.step(0.001)
     plan = g.contact_plan(10, 0.01)[0]
@@ -33,6 +36,20 @@ def test_contact_plan_switches_when_segment_ends():
     assert (~plan[:5, 1]).all() and plan[5:, 1].all()
     stand = GaitScheduler(2, GaitConfig("stand")).contact_plan(10, 0.01)
     assert stand.all()
+
+
+def test_settling_holds_all_feet_then_starts_the_trot():
+    g = GaitScheduler(1, GaitConfig("trot", 0.3, 0.3, settle_time=0.05))
+    assert g.stance.all()
+    plan = g.contact_plan(10, 0.01)[0]
+    assert plan[:5].all()  # settling for 50 ms
+    assert plan[5:, 0].all() and not plan[5:, 1].any()  # then FR/RL lift off
+    switched = np.zeros((1, 4), bool)
+    for _ in range(50):
+        switched |= g.step(0.001)
+    assert g.stance[0].tolist() == [True, False, False, True]
+    assert switched[0].tolist() == [False, True, True, False]
+    assert np.allclose(g.phase[0], [0.0, 0.0, 0.0, 0.0])  # phases waited
 
 
 def test_unknown_gait_rejected():

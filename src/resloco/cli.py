@@ -73,6 +73,13 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--seconds", type=float, default=1.0)
     b.add_argument("--workers", type=int, default=2)
 
+    e = sub.add_parser("eval", help="held-out Table I evaluation set, per controller")
+    e.add_argument("--controllers", default="vanilla-mpc,res-dyn,res-all")
+    e.add_argument("--episodes", type=int, default=200)
+    e.add_argument("--seed", type=int, default=1000)
+    e.add_argument("--policy", default=None)
+    e.add_argument("--out", default="runs/eval")
+
     t = sub.add_parser("train", help="train the residual footstep policy with PPO (rsl-rl-lib)")
     t.add_argument("--out", default="runs/train")
     t.add_argument("--iterations", type=int, default=500)
@@ -181,6 +188,19 @@ def cmd_train(a) -> int:
     return 0
 
 
+def cmd_eval(a) -> int:
+    from resloco.experiments.controllers import check_controller
+    from resloco.experiments.evaluate import evaluate
+
+    names = tuple(n.strip() for n in a.controllers.split(",") if n.strip())
+    for n in names:
+        check_controller(n)
+    if a.episodes < 1:
+        raise ValueError(f"--episodes {a.episodes} must be >= 1")
+    evaluate(names, out=a.out, seed=a.seed, n=a.episodes, policy=a.policy)
+    return 0
+
+
 def cmd_bench(a) -> int:
     from resloco.benchmarks import bench_control, bench_train
 
@@ -205,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
     try:
         return {"run": cmd_run, "demo": cmd_demo, "bench": cmd_bench, "experiment": cmd_experiment,
-                "train": cmd_train}[a.command](a)
+                "train": cmd_train, "eval": cmd_eval}[a.command](a)
     except ValueError as e:
         print(f"resloco {a.command}: error: {e}", file=sys.stderr)
         return 2

@@ -145,6 +145,8 @@ class Controller:
         """One 1 kHz tick. cmd (N, 3) = [v_x, v_y, ω_z] in the yaw-aligned frame. Returns τ (N, 12)."""
         cfg = self.cfg
         N = self.num_envs
+        if self.gait.hold.any():  # settling after a reset: stand still first
+            cmd = np.where(self.gait.hold[:, None] > 0, 0.0, cmd)
         qL = state.q.reshape(N, 4, 3)
         pb = go1.foot_position_b(qL)
         J = go1.foot_jacobian_b(qL)
@@ -172,7 +174,7 @@ class Controller:
         cfg, gait = self.cfg, self.gait
         H = cfg.mpc.horizon
         # time to each leg's next touchdown: the rest of its swing, or the rest of stance + a swing
-        t_td = np.where(gait.stance, gait.time_left + cfg.gait.t_swing, gait.time_left)
+        t_td = np.where(gait.segment_stance, gait.time_left + cfg.gait.t_swing, gait.time_left)
         Rz = yaw_rotation(state.rpy[:, 2])
         dp_w = np.einsum("nij,nlj->nli", Rz, self.dp_res_h)
         self.heuristic_w = plan_footholds(state.p_w, state.rpy[:, 2], state.v_w, cmd, t_td,

@@ -3,7 +3,8 @@ summary metrics of DESIGN.md §5.
 
 Metric definitions (refinements written down here):
 - ``rms_vel_error`` = sqrt(mean_t (e_vx² + e_vy² + e_ωz²)), v of the trunk in the yaw-aligned frame,
-  sampled at 100 Hz from t = 1 s to the end or the fall; the command ramps in over the first 0.5 s.
+  sampled at 100 Hz from t = 1 s to the end or the fall; the robot first settles on four feet for
+  ``gait.settle_time`` (0.3 s), then the command ramps in over 0.5 s.
 - ``rms_vel_error_cycle``: the same with the error averaged over one gait cycle (0.6 s) first, i.e.
   tracking without the trot's own lateral sway (reported beside, not instead of, rms_vel_error).
 - ``rms_roll`` likewise over roll (roll* = 0).
@@ -110,9 +111,11 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
     cmd_full = np.array([e.cmd for e in episodes], dtype=float)
     dur = np.array([e.duration for e in episodes])
     n_ticks = int(round(dur.max() / sim.dt))
+    settle = ctrl_cfg.gait.settle_time
     alive = np.ones(N, dtype=bool)
     fall_time = np.full(N, np.nan)
     shin_time = np.full(N, np.nan)
+    left_time = np.full(N, np.nan)
     keys = ("t", "p", "rpy", "v_h", "omega", "cmd", "stance", "phase", "foothold", "heuristic", "u", "tau",
             "f_res", "v_est", "qpos", "feet")
     tr: dict[str, list] = {k: [] for k in keys}
@@ -125,7 +128,7 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
         it = tqdm(it, desc="simulating", unit="ms", mininterval=1.0)
     for k in it:
         t = k * sim.dt
-        cmd = cmd_full * min(1.0, t / 0.5)
+        cmd = cmd_full * min(1.0, max(0.0, t - settle) / 0.5)
         st = est.state()
         if measured:
             ctl.rd.measured_forces = sim.foot_contact_forces()
@@ -141,6 +144,11 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
             truth = est.truth() if estimator != "ground-truth" else st
             fallen, shin = _fallen(sim, truth, terrains)
             shin_time[shin & alive & np.isnan(shin_time)] = t
+            # leaving the terrain ends an episode (there is no ground beyond it), without a fall
+            off = np.array([not tc.is_flat and np.abs(p[:2]).max() > tc.size - 0.3
+                            for tc, p in zip(terrains, truth.p_w)])
+            left_time[off & alive & ~fallen] = t
+            alive &= ~off
             newly = fallen & alive
             fall_time[newly] = t
             alive &= ~fallen
@@ -172,6 +180,7 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
             "fall_time": None if np.isnan(fall_time[i]) else float(fall_time[i]),
             "success_strict": bool(np.isnan(fall_time[i]) and np.isnan(shin_time[i])),
             "shin_contact_time": None if np.isnan(shin_time[i]) else float(shin_time[i]),
+            "left_terrain_time": None if np.isnan(left_time[i]) else float(left_time[i]),
             "mpc_solve_ms": float(np.median(stats.solve_s) * 1e3) if stats.solve_s else None,
             "mpc_build_ms": float(np.median(stats.build_s) * 1e3) if stats.build_s else None,
             "mpc_failures": int(stats.failures),
@@ -196,6 +205,7 @@ def _fallen(sim: BatchSim, st: RobotState, terrains) -> tuple[np.ndarray, np.nda
 def _tracking_metrics(tr: dict, fall_time: float, duration: float) -> dict:
     t = tr["t"]
     end = fall_time if not np.isnan(fall_time) else duration
+    end = min(end, t[-1] + 1e-9)
     sel = (t >= 1.0) & (t < end)
     if not sel.any():
         return {"rms_vel_error": None, "rms_roll": None, "rms_pitch": None, "est_vel_error": None}

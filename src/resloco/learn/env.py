@@ -64,7 +64,8 @@ class EnvConfig:
     r_alive: float = 1.0
     r_fail: float = -10.0
     cmd_ramp: float = 1.0
-    """Seconds over which a freshly sampled command ramps in from zero (a joystick, not a step)."""
+    """Seconds over which a freshly sampled command ramps in from zero (a joystick, not a step), after
+    the controller's settling time."""
     terrain_size: float = 6.0
     """Half-extent of each world's terrain (m); leaving it ends the episode as a time-out."""
     rebuild_every: int = 5
@@ -188,8 +189,8 @@ class ResidualFootstepEnv(VecEnv):
         """The episode's command, ramped in over ``cmd_ramp`` seconds. Shape: (N, 3)."""
         if self.cfg.cmd_ramp <= 0:
             return self.cmd
-        t = self.episode_length_buf.numpy() * self.cfg.controller.mpc_period
-        return self.cmd * np.minimum(1.0, t / self.cfg.cmd_ramp)[:, None]
+        t = self.episode_length_buf.numpy() * self.cfg.controller.mpc_period - self.cfg.controller.gait.settle_time
+        return self.cmd * np.clip(t / self.cfg.cmd_ramp, 0.0, 1.0)[:, None]
 
     def _failed(self, st: RobotState):
         terrains = [w.cfg.terrain for w in self.sim.worlds]

@@ -26,22 +26,31 @@ class GaitConfig:
     """Stance duration T_stance (s)."""
     t_swing: float = 0.3
     """Swing duration T_swing (s)."""
+    settle_time: float = 0.3
+    """After a reset all four feet stay in stance this long (landing from the randomised initial height
+    and attitude) before the gait starts; 0 starts trotting at once."""
 
     def __post_init__(self):
         if self.name not in GAITS:
             raise ValueError(f"gait {self.name!r} is not known; allowed: {', '.join(GAITS)}")
+        if self.settle_time < 0:
+            raise ValueError(f"settle_time {self.settle_time} must be >= 0")
         if self.t_stance <= 0 or self.t_swing <= 0:
             raise ValueError(f"gait durations must be > 0, got stance={self.t_stance}, swing={self.t_swing}")
 
 
 class GaitScheduler:
-    """Batched phase bookkeeping. Arrays: ``phase`` (N, 4) in [0, 1), ``stance`` (N, 4) bool."""
+    """Batched phase bookkeeping. Arrays: ``phase`` (N, 4) in [0, 1) within the current segment,
+    ``segment_stance`` (N, 4) whether that segment is a stance segment, ``stance`` (N, 4) the contact
+    the legs should have now (all True while settling after a reset), ``hold`` (N,) settle time left."""
 
     def __init__(self, num_envs: int, cfg: GaitConfig = GaitConfig()):
         self.cfg = cfg
         self.num_envs = num_envs
         self.phase = np.zeros((num_envs, 4))
+        self.segment_stance = np.ones((num_envs, 4), dtype=bool)
         self.stance = np.ones((num_envs, 4), dtype=bool)
+        self.hold = np.zeros(num_envs)
         self.reset()
 
     def reset(self, mask: np.ndarray | None = None) -> None:
@@ -57,30 +66,38 @@ class GaitScheduler:
         st = c < self.cfg.t_stance
         ph = np.where(st, c / self.cfg.t_stance, (c - self.cfg.t_stance) / self.cfg.t_swing)
         self.phase[mask] = ph
-        self.stance[mask] = st
+        self.segment_stance[mask] = st
+        self.hold[mask] = self.cfg.settle_time
+        self.stance[mask] = True if self.cfg.settle_time > 0 else st
 
     @property
     def segment_duration(self) -> np.ndarray:
         """T_step of the current segment per leg. Shape: (N, 4)."""
-        return np.where(self.stance, self.cfg.t_stance, self.cfg.t_swing)
+        return np.where(self.segment_stance, self.cfg.t_stance, self.cfg.t_swing)
 
     @property
     def time_left(self) -> np.ndarray:
-        """Nominal time until the current segment ends. Shape: (N, 4)."""
-        return (1.0 - self.phase) * self.segment_duration
+        """Nominal time until the current segment ends (after any settling). Shape: (N, 4)."""
+        return (1.0 - self.phase) * self.segment_duration + self.hold[:, None]
 
     def step(self, dt: float, dphi: np.ndarray | None = None) -> np.ndarray:
         """Advance by ``dt`` (+ ``dphi``, shape (N, 4)). Returns the legs that switched, (N, 4) bool."""
         if GAITS[self.cfg.name] is None:
             return np.zeros((self.num_envs, 4), dtype=bool)
+        settling = self.hold > 1e-9
+        self.hold = np.maximum(self.hold - dt, 0.0)
         inc = dt / self.segment_duration
         if dphi is not None:
             inc = inc + dphi
+        inc = np.where(settling[:, None], 0.0, inc)  # phases wait while settling
         self.phase = np.maximum(self.phase + inc, 0.0)
-        switched = self.phase >= 1.0 - 1e-9  # tolerance: 300 steps of 1/300 must switch on time
-        if switched.any():
-            self.phase = np.where(switched, np.clip(self.phase - 1.0, 0.0, 0.999), self.phase)
-            self.stance = np.where(switched, ~self.stance, self.stance)
+        wrapped = self.phase >= 1.0 - 1e-9  # tolerance: 300 steps of 1/300 must switch on time
+        if wrapped.any():
+            self.phase = np.where(wrapped, np.clip(self.phase - 1.0, 0.0, 0.999), self.phase)
+            self.segment_stance = np.where(wrapped, ~self.segment_stance, self.segment_stance)
+        stance = self.segment_stance | (self.hold > 1e-9)[:, None]
+        switched = stance != self.stance
+        self.stance = stance
         return switched
 
     def contact_plan(self, horizon: int, dt: float) -> np.ndarray:
@@ -90,6 +107,8 @@ class GaitScheduler:
         if GAITS[self.cfg.name] is None:
             return np.ones((self.num_envs, horizon, 4), dtype=bool)
         t = np.arange(horizon)[None, :, None] * dt  # (1, H, 1)
+        seg = self.segment_stance[:, None, :]
         # one switch at most: the horizon (0.1 s) is shorter than any segment (0.3 s)
         flip = t >= self.time_left[:, None, :] - 1e-9
-        return np.where(flip, ~self.stance[:, None, :], self.stance[:, None, :])
+        settling = t < self.hold[:, None, None] - 1e-9
+        return settling | np.where(flip, ~seg, seg)
