@@ -40,6 +40,8 @@ class ControllerConfig:
     """Trunk-origin height above the mean ground height under the feet (m)."""
     swing_height: float = 0.08
     """Apex of the swing foot above the higher of lift-off / touchdown (m)."""
+    velocity_average_time: float = 0.6
+    """Time constant (s) of the base-velocity average the foothold planner uses (about a gait cycle)."""
     swing_xy_start: float = 0.0
     """Swing phase at which the foot's horizontal motion starts (lift first)."""
     swing_xy_end: float = 0.7
@@ -90,6 +92,7 @@ class Controller:
         self.x = np.zeros((N, 12))
         self.x_ref = np.zeros((N, 12))
         self.p_des_xy = np.zeros((N, 2))
+        self.v_mean_w = np.zeros((N, 3))
 
     # ------------------------------------------------------------------ residual interface
     def set_footstep_residual(self, dp_h: np.ndarray | None = None, dphi: np.ndarray | None = None) -> None:
@@ -114,6 +117,7 @@ class Controller:
         self.heuristic_w[mask] = feet[mask]
         self.ground_z[mask] = feet[mask, :, 2] - go1.FOOT_RADIUS
         self.p_des_xy[mask] = self.srb_state(state)[mask, 0:2]
+        self.v_mean_w[mask] = state.v_w[mask]
         self.tick = 0
 
     # ------------------------------------------------------------------ helpers
@@ -177,8 +181,10 @@ class Controller:
         t_td = np.where(gait.segment_stance, gait.time_left + cfg.gait.t_swing, gait.time_left)
         Rz = yaw_rotation(state.rpy[:, 2])
         dp_w = np.einsum("nij,nlj->nli", Rz, self.dp_res_h)
+        a = min(1.0, cfg.mpc_period / cfg.velocity_average_time)
+        self.v_mean_w += a * (state.v_w - self.v_mean_w)
         self.heuristic_w = plan_footholds(state.p_w, state.rpy[:, 2], state.v_w, cmd, t_td,
-                                          cfg.gait.t_stance, self.ground_z, cfg.footstep)
+                                          cfg.gait.t_stance, self.ground_z, cfg.footstep, v_mean_w=self.v_mean_w)
         self.foothold_w = self.heuristic_w + dp_w
         self.foothold_w[..., 2] = self.heuristic_w[..., 2]
         contact = gait.contact_plan(H, cfg.mpc.dt)

@@ -5,7 +5,7 @@ Touchdown position of a swing leg, world frame (``_w``), for a leg touching down
     p_td = p_base + v_des·t_left + R_z(ψ + ω_z*·T_st/2) · p_hip,h
            + v·T_st/2 + k_cp·(v − v_des) + (z/2g)·(v × ω_des) + δp_res
 
-(lateral part of v·T_st/2 damped, see ``raibert_lateral``)
+(the oscillating lateral part of v·T_st/2 damped, see ``raibert_lateral``)
 
 with v and v_des in the yaw-aligned frame rotated to world, the last cross term the centrifugal
 correction for turning. The feedback part (everything after the hip term) is clipped to ±``max_offset``.
@@ -31,9 +31,9 @@ class FootstepConfig:
     k_cp_lateral: float = 0.03
     """Capture-point gain on the lateral (v − v_des) (s)."""
     raibert_lateral: float = 0.6
-    """Scale c of the lateral Raibert term c·v_y·T_st/2 when no lateral speed is commanded: the full term
-    (c = 1) answers the trot's own lateral sway and sustains it, which costs most at speed. The scale
-    rises linearly towards 0.9 as the commanded lateral speed reaches 0.5 m/s."""
+    """Lateral Raibert term T_st/2·(v̄_y + c·(v_y − v̄_y)), v̄_y the velocity averaged over about a gait
+    cycle: the full term on the oscillation (c = 1) answers the trot's own sway and sustains it, which
+    costs most at speed; the mean (a drift, or lateral walking) keeps the full term."""
     max_offset: float = 0.3
     """Clip of the horizontal heuristic offset from the hip (m)."""
     hip_width_extra: float = 0.0
@@ -72,6 +72,7 @@ def plan_footholds(
     ground_z: np.ndarray,
     cfg: FootstepConfig = FootstepConfig(),
     residual_w: np.ndarray | None = None,
+    v_mean_w: np.ndarray | None = None,
 ) -> np.ndarray:
     """Heuristic touchdown positions of all four legs.
 
@@ -101,8 +102,10 @@ def plan_footholds(
     v_h = np.einsum("nji,nj->ni", Rz, v)
     e_h = v_h - np.einsum("nji,nj->ni", Rz, v_des_w)
     off_h = 0.5 * t_stance * v_h
-    vy_des = np.abs(np.einsum("nji,nj->ni", Rz, v_des_w)[:, 1])
-    off_h[:, 1] *= cfg.raibert_lateral + (1.0 - cfg.raibert_lateral) * np.minimum(1.0, vy_des / 0.5) * 0.75
+    # lateral: full Raibert term on the gait-cycle mean velocity (drift, lateral walking), damped on the
+    # oscillation about it (the trot's own sway)
+    vy_mean = v_h[:, 1] if v_mean_w is None else np.einsum("nji,nj->ni", Rz, v_mean_w)[:, 1]
+    off_h[:, 1] = 0.5 * t_stance * (vy_mean + cfg.raibert_lateral * (v_h[:, 1] - vy_mean))
     off_h[:, 0] += cfg.k_cp * e_h[:, 0]
     off_h[:, 1] += cfg.k_cp_lateral * e_h[:, 1]
     offset = np.einsum("nij,nj->ni", Rz, off_h) + centrifugal
