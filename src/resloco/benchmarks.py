@@ -4,13 +4,15 @@
   of N worlds (the batched part of the build is shared by the N envs);
   ``mpc_tick_ms_osqp`` / ``mpc_tick_ms_proxsuite``: the same recorded QPs solved by the other solvers
   (build time added), with their max deviation from the chosen solver's solution.
-- ``overhead_ratio``: wall time of the closed loop / bare ``mj_step`` of the same worlds replaying the
-  same torques for the same simulated time.
+- ``overhead_ratio``: wall time of the closed loop / bare ``mj_step`` of the same worlds from the same
+  state, replaying the same torques, for the same simulated time. Both are timed while trotting at
+  0.5 m/s, after 1 s of untimed start-up (settling on four feet, command ramp).
 - ``realtime_factor_1`` / ``realtime_factor_100``: simulated seconds per wall second, summed over worlds.
 """
 
 from __future__ import annotations
 
+import copy
 import os
 import platform
 import time
@@ -47,12 +49,19 @@ class _Recorder:
         qp.solve = self._orig
 
 
-def _closed_loop(num_worlds: int, seconds: float, cmd=(0.5, 0.0, 0.0)):
+def _closed_loop(num_worlds: int, seconds: float, cmd=(0.5, 0.0, 0.0), warmup: float = 1.0):
+    """Trot for ``warmup`` s untimed (settling, command ramp), then time ``seconds`` of trotting.
+    Returns the wall time, the torques applied while timed, the controller, and copies of the worlds'
+    data at the start of the timed part (for the bare replay)."""
     sim = BatchSim([WorldConfig() for _ in range(num_worlds)])
     sim.reset()
     ctl = Controller(num_worlds, ControllerConfig())
     ctl.reset(RobotState.from_mujoco(sim.qpos, sim.qvel, sim.leg_bias))
     c = np.tile(cmd, (num_worlds, 1))
+    for k in range(int(warmup / sim.dt)):
+        sim.step(ctl.step(RobotState.from_mujoco(sim.qpos, sim.qvel, sim.leg_bias), c * min(1.0, k / 500)))
+    snapshot = [copy.copy(w.data) for w in sim.worlds]
+    ctl.mpc.stats = type(ctl.mpc.stats)()
     n = int(seconds / sim.dt)
     taus = np.zeros((n, num_worlds, 12))
     t0 = time.perf_counter()
@@ -61,13 +70,11 @@ def _closed_loop(num_worlds: int, seconds: float, cmd=(0.5, 0.0, 0.0)):
         sim.step(tau)
         taus[k] = tau
     wall = time.perf_counter() - t0
-    return wall, taus, ctl
+    return wall, taus, ctl, [(w.model, d) for w, d in zip(sim.worlds, snapshot)]
 
 
-def _bare(num_worlds: int, taus: np.ndarray) -> float:
-    sim = BatchSim([WorldConfig() for _ in range(num_worlds)])
-    sim.reset()
-    worlds = [(w.model, w.data) for w in sim.worlds]
+def _bare(worlds, taus: np.ndarray) -> float:
+    """Bare mj_step of the same worlds from the same state, replaying the same torques."""
     t0 = time.perf_counter()
     for tau in taus:
         for i, (m, d) in enumerate(worlds):
@@ -92,12 +99,12 @@ def _solver_comparison(problems, build_ms: float) -> dict:
 
 
 def bench_control(num_worlds: int = 100, seconds: float = 1.0) -> dict:
-    wall1, taus1, ctl1 = _closed_loop(1, max(seconds, 2.0))
+    wall1, taus1, ctl1, _ = _closed_loop(1, max(seconds, 2.0))
     st = ctl1.mpc.stats
     tick = np.asarray(st.build_s) + np.asarray(st.solve_s)
     with _Recorder(keep_every=max(1, num_worlds // 3)) as rec:
-        wallN, tausN, ctlN = _closed_loop(num_worlds, seconds)
-    bareN = _bare(num_worlds, tausN)
+        wallN, tausN, ctlN, snapshot = _closed_loop(num_worlds, seconds)
+    bareN = _bare(snapshot, tausN)
     stN = ctlN.mpc.stats
     tickN = np.asarray(stN.build_s) + np.asarray(stN.solve_s)
     solvers = _solver_comparison(rec.problems, float(np.median(stN.build_s) * 1e3))
