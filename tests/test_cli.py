@@ -40,3 +40,10 @@ def test_run_writes_summary_and_plots(tmp_path, capsys):
     assert s["success"] is True
     for name in ("velocity.png", "attitude.png", "gait.png", "footholds.png", "trace.npz", "config.json"):
         assert (out / name).exists()
+    assert not (out / "residual_dynamics.png").exists()  # vanilla-mpc has no residual
+
+
+def test_res_dyn_run_plots_the_residual(tmp_path, capsys):
+    out = tmp_path / "rd"
+    assert main(["run", "--controller", "res-dyn", "--duration", "1.2", "--out", str(out)]) == 0
+    assert (out / "residual_dynamics.png").exists()

@@ -1,4 +1,5 @@
-"""PNG plots of one episode trace: velocity tracking, roll/pitch, gait diagram, footholds (body frame)."""
+"""PNG plots of one episode trace: velocity tracking, roll/pitch, gait diagram, footholds (body frame),
+and the residual dynamics when a controller used them."""
 
 from __future__ import annotations
 
@@ -75,6 +76,18 @@ def plot_episode(tr: dict, out_dir: str, title: str = "") -> list[str]:
     ax.legend(fontsize=7)
     ax.set_title(f"touchdown footholds {title}")
     paths.append(_save(fig, out_dir, "footholds.png"))
+
+    if np.any(tr["f_res"] != 0):  # residual dynamics: all 12 components
+        fig, axs = plt.subplots(4, 1, figsize=(8, 8), sharex=True)
+        groups = (("ṗ", "m/s"), ("φ̇", "rad/s"), ("v̇", "m/s²"), ("ω̇", "rad/s²"))
+        for g, (ax, (name, unit)) in enumerate(zip(axs, groups)):
+            for i, axis in enumerate("xyz"):
+                ax.plot(t, tr["f_res"][:, 3 * g + i], lw=1, label=f"{name}_{axis}")
+            ax.set_ylabel(unit)
+            ax.legend(loc="upper right", ncol=3, fontsize=7)
+        axs[0].set_title(f"filtered residual dynamics f̂_res {title}")
+        axs[-1].set_xlabel("t (s)")
+        paths.append(_save(fig, out_dir, "residual_dynamics.png"))
     return paths
 
 
