@@ -5,7 +5,6 @@ from resloco.control.swing import swing_reference
 from resloco.planning.footstep import FootstepConfig, plan_footholds
 from resloco.planning.gait import GaitConfig, GaitScheduler
 
-
 TROT = GaitConfig("trot", 0.3, 0.3, settle_time=0.0)
 
 
