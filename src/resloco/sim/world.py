@@ -194,6 +194,3 @@ class World:
             return False, False
         shin = np.isin(other, self.shin_geoms)
         return bool(np.any(~shin)), bool(np.any(shin))
-
-    def total_mass(self) -> float:
-        return float(self.model.body_mass[1:].sum())
