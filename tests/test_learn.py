@@ -67,6 +67,7 @@ def test_smoke_training_checkpoint_and_resume(tmp_path, workers):
     with open(os.path.join(out, "curve.csv")) as f:
         rows = list(csv.DictReader(f))
     assert [int(r["iteration"]) for r in rows] == [0, 1, 2, 3]
+    assert os.path.exists(os.path.join(out, "curve.png"))
     changed = any(not torch.equal(w0[k], ck2["actor_state_dict"][k]) for k in w0)
     assert changed  # PPO really updated the policy
     with pytest.raises(ValueError, match="resume"):

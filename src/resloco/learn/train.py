@@ -184,6 +184,7 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
             if (it + 1) % cfg.save_every == 0 or it + 1 == cfg.iterations:
                 _save(runner, ckpt, it)
                 _write_curve(curve_path, rows)
+                plot_curve(out)
     finally:
         if bar is not None:
             bar.close()
@@ -232,6 +233,31 @@ def _read_curve(path: str) -> list[dict]:
         return []
     with open(path) as f:
         return list(csv.DictReader(f))
+
+
+def plot_curve(out: str) -> str | None:
+    """curve.png beside curve.csv: mean episode return, failure rate and throughput per iteration."""
+    rows = _read_curve(os.path.join(out, "curve.csv"))
+    if not rows:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = np.array([float(r["policy_steps"]) for r in rows]) / 1e6
+    fig, axs = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+    for ax, key, label in zip(axs, ("mean_return", "failure_rate", "mean_episode_length"),
+                              ("mean episode return", "failures / ended episodes", "mean episode length (ticks)")):
+        ax.plot(steps, [float(r[key]) for r in rows], lw=1)
+        ax.set_ylabel(label)
+    axs[-1].set_xlabel("policy steps (millions)")
+    axs[0].set_title(f"PPO for π_RF: {os.path.basename(os.path.abspath(out))}")
+    fig.tight_layout()
+    path = os.path.join(out, "curve.png")
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=100, format="png"))
+    plt.close(fig)
+    return path
 
 
 def load_config(out: str) -> dict:
