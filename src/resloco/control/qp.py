@@ -59,7 +59,7 @@ def solve_osqp(H, f, A, lb, ub, lA, uA, warm=None):
     prob = osqp.OSQP()
     prob.setup(sp.csc_matrix(np.triu(H)), f, C, lo, hi, verbose=False, eps_abs=1e-5, eps_rel=1e-5,
                polishing=True)
-    res = prob.solve()
+    res = prob.solve(raise_error=False)
     ok = res.info.status_val in (1, 2)
     return np.asarray(res.x), ok, None
 
