@@ -168,7 +168,7 @@ class Controller:
             land = switched & self.gait.stance
             self.liftoff_w[lift] = feet_w[lift]
             self.ground_z[land] = feet_w[land][:, 2] - go1.FOOT_RADIUS
-        if mpc_tick or switched.any():
+        if mpc_tick:  # 100 Hz; a leg that switches between ticks keeps the last forces until the next one
             self._plan_and_solve(state, x, feet_w, cmd)
         tau = self._leg_torques(state, qL, pb, J)
         self.tick += 1
