@@ -142,7 +142,7 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
         sim.step(tau, active=alive)
         if k % RECORD_EVERY == 0:
             truth = est.truth() if estimator != "ground-truth" else st
-            fallen, shin = _fallen(sim, truth, terrains)
+            fallen, shin = sim.fallen(truth.p_w, truth.rpy)
             shin_time[shin & alive & np.isnan(shin_time)] = t
             # leaving the terrain ends an episode (there is no ground beyond it), without a fall
             off = np.array([not tc.is_flat and np.abs(p[:2]).max() > tc.size - 0.3
@@ -191,15 +191,6 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
         res["summary"], res["trace"] = summary, tr_i
         results.append(res)
     return results
-
-
-def _fallen(sim: BatchSim, st: RobotState, terrains) -> tuple[np.ndarray, np.ndarray]:
-    """(fallen, shin contact), each (N,) bool."""
-    ground = np.array([tc.height_at(np.array([p[0]]), np.array([p[1]]))[0] for tc, p in zip(terrains, st.p_w)])
-    low = st.p_w[:, 2] - ground < 0.5 * go1.NOMINAL_HEIGHT
-    tilt = (np.abs(st.rpy[:, 0]) > 1.0) | (np.abs(st.rpy[:, 1]) > 1.0)
-    body, shin = sim.bad_contact()
-    return low | tilt | body, shin
 
 
 def _tracking_metrics(tr: dict, fall_time: float, duration: float) -> dict:

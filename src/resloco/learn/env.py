@@ -29,7 +29,6 @@ from resloco.control.controller import ControllerConfig
 from resloco.control.state import RobotState
 from resloco.experiments.controllers import make_controller
 from resloco.planning.footstep import yaw_rotation
-from resloco.robots import go1
 from resloco.sim.batch import BatchSim
 from resloco.sim.randomize import RandomizationRanges, episode_rng, sample_episode
 from resloco.sim.world import World, WorldConfig
@@ -193,13 +192,9 @@ class ResidualFootstepEnv(VecEnv):
         return self.cmd * np.clip(t / self.cfg.cmd_ramp, 0.0, 1.0)[:, None]
 
     def _failed(self, st: RobotState):
-        terrains = [w.cfg.terrain for w in self.sim.worlds]
-        ground = np.array([t.height_at(np.array([p[0]]), np.array([p[1]]))[0] for t, p in zip(terrains, st.p_w)])
-        low = st.p_w[:, 2] - ground < 0.5 * go1.NOMINAL_HEIGHT
-        tilt = (np.abs(st.rpy[:, 0]) > 1.0) | (np.abs(st.rpy[:, 1]) > 1.0)
-        body, _ = self.sim.bad_contact()
+        fallen, _ = self.sim.fallen(st.p_w, st.rpy)
         out = np.abs(st.p_w[:, :2]).max(axis=1) > self.cfg.terrain_size - 0.5
-        return low | tilt | body, out
+        return fallen, out
 
     def _reward(self, st: RobotState, failed: np.ndarray) -> np.ndarray:
         x, x_ref = self.ctl.x, self.ctl.x_ref

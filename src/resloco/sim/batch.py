@@ -9,6 +9,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from resloco.robots import go1
 from resloco.sim.world import World, WorldConfig
 
 
@@ -63,6 +64,17 @@ class BatchSim:
         """(body, shin) ground contacts per world, each (N,) bool; see World.bad_contact."""
         out = np.array([w.bad_contact() for w in self.worlds], dtype=bool).reshape(self.num_envs, 2)
         return out[:, 0], out[:, 1]
+
+    def fallen(self, p_w: np.ndarray, rpy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The fall test, (fallen, shin contact), each (N,) bool. Fallen: a trunk, hip or thigh geom on
+        the ground, |roll| or |pitch| > 1 rad, or the trunk origin (p_w (N, 3)) lower than half the
+        nominal height above the terrain under it; rpy (N, 3)."""
+        ground = np.array([w.cfg.terrain.height_at(np.array([p[0]]), np.array([p[1]]))[0]
+                           for w, p in zip(self.worlds, p_w)])
+        low = p_w[:, 2] - ground < 0.5 * go1.NOMINAL_HEIGHT
+        tilt = (np.abs(rpy[:, 0]) > 1.0) | (np.abs(rpy[:, 1]) > 1.0)
+        body, shin = self.bad_contact()
+        return low | tilt | body, shin
 
     def foot_contact_forces(self) -> np.ndarray:
         """Measured ground forces on the feet, world frame, (N, 4, 3) (from MuJoCo's contact solver)."""
