@@ -56,6 +56,8 @@ class MPCConfig:
     solver: str = "daqp"
     """QP solver: daqp (default, dual active set, warm-started), proxsuite or osqp."""
     warm_start: bool = True
+    """Start daqp from the previous solution's multipliers, shifted by one stage (the horizon recedes by
+    exactly one step per call), so a changed contact pattern still gets a warm start."""
 
     def __post_init__(self):
         qp.check_solver(self.solver)
@@ -118,25 +120,27 @@ class ConvexMPC:
         self.C = C
         self.Ct = np.ascontiguousarray(np.swapaxes(C, 1, 2))
         self.S = np.einsum("tkj,ukl->tujl", C, C).reshape(16, H, H)  # S[t,u] = C_tᵀ C_u
+        # 2·S as a (H·H, 16) matrix: the full Hessian over all (stage, leg, xyz) is one matmul per env,
+        # 2 Σ_t S_t ⊗ P_t = (S2 @ P.reshape(16, 144)) laid out as (j, j', 12, 12)
+        self.S2 = np.ascontiguousarray(2.0 * self.S.reshape(16, H * H).T)
         self.last_u = np.zeros((num_envs, 4, 3))
         self.last_u[..., 2] = mass * 9.81 / 4
-        self._warm: list = [None] * num_envs
-        self._warm_key: list = [None] * num_envs
+        # multipliers of the last solution on the full (stage, leg, [3 bounds, 4 pyramid rows]) grid
+        self._lam = np.zeros((num_envs, H, 4, 7))
         self._cons_cache: dict = {}
         self._pattern_cache: OrderedDict = OrderedDict()
         self.stats = MPCStats()
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         idx = np.arange(self.num_envs) if mask is None else np.flatnonzero(mask)
+        self._lam[idx] = 0.0
         for i in idx:
-            self._warm[i] = None
-            self._warm_key[i] = None
             self.last_u[i] = 0.0
             self.last_u[i, :, 2] = self.mass * 9.81 / 4
 
     def _pattern(self, key: bytes, contact: np.ndarray):
         """Everything that depends only on the contact pattern (H, 4), cached: index sets of the stance
-        variables, the constant part of the Hessian (S tables pre-scaled by 2), the constraints."""
+        variables, the gather index of their Hessian block, the constraints."""
         cache = self._pattern_cache
         if key in cache:
             cache.move_to_end(key)
@@ -148,15 +152,16 @@ class ConvexMPC:
             return None
         J3 = np.repeat(js, 3)
         L3 = (3 * ls[:, None] + np.arange(3)).ravel()
-        S4sub = 2.0 * self.S[:, J3[:, None], J3[None, :]]
+        # gather index of the stance block of the full Hessian in its (j, j', 12, 12) layout
+        H = self.cfg.horizon
+        gather = (J3[:, None] * H + J3[None, :]) * 144 + L3[:, None] * 12 + L3[None, :]
         first = np.flatnonzero(js == 0)
         # regularise towards the gravity-compensating share, m·g / (#stance legs), not towards 0
         counts = contact.sum(axis=1)[js]
         u_nom = np.zeros((nf, 3))
         u_nom[:, 2] = self.mass * 9.81 / counts
         f_nom = -2.0 * self.cfg.w_u * u_nom.ravel()
-        pat = (nf, first, ls[first], S4sub, L3[:, None], L3[None, :], 12 * J3 + L3, f_nom,
-               self._constraints(nf))
+        pat = (nf, first, ls[first], gather, 12 * J3 + L3, f_nom, self._constraints(nf), js, ls)
         cache[key] = pat
         if len(cache) > self.PATTERN_CACHE:  # phase residuals make many patterns: keep the recent ones
             cache.popitem(last=False)
@@ -233,6 +238,7 @@ class ConvexMPC:
         E = np.matmul(self.Ct[None], e[:, None])  # (N, 4, H, 12): E_t = C_tᵀ e
         f_full = 2.0 * np.matmul(E, QM).sum(axis=1)
         f_full = f_full.reshape(N, 12 * H)
+        HF = np.matmul(self.S2[None], P.reshape(N, 16, 144))  # (N, H·H, 144)
         build_s = (time.perf_counter() - t0) / N
         out = self.last_u.copy()
         for n in range(N):
@@ -241,21 +247,32 @@ class ConvexMPC:
             pat = self._pattern(key, contact[n])
             if pat is None:
                 out[n] = 0.0
+                self._lam[n] = 0.0
                 continue
-            nf, first_rows, first_legs, S4sub, Lr, Lc, fidx, f_nom, cons = pat
-            Hqp = np.einsum("tij,tij->ij", S4sub, P[n][:, Lr, Lc])
+            nf, first_rows, first_legs, gather, fidx, f_nom, cons, js, ls = pat
+            Hqp = HF[n].ravel()[gather]
             Hqp.flat[:: 3 * nf + 1] += 2.0 * cfg.w_u
             fqp = f_full[n, fidx] + f_nom
             A, lb, ub, lA, uA = cons
-            warm = self._warm[n] if (cfg.warm_start and self._warm_key[n] == key) else None
+            warm = None
+            if cfg.warm_start:
+                # stage j now is stage j + 1 of the last call; the new last stage repeats the old last
+                lam = self._lam[n]
+                shifted = lam[np.minimum(js + 1, H - 1), ls]  # (nf, 7)
+                warm = np.concatenate([shifted[:, :3].ravel(), shifted[:, 3:].ravel()])
             t2 = time.perf_counter()
-            u, ok, active = qp.solve(cfg.solver, Hqp, fqp, A, lb, ub, lA, uA, warm)
+            u, ok, lam_new = qp.solve(cfg.solver, Hqp, fqp, A, lb, ub, lA, uA, warm)
             t3 = time.perf_counter()
             self.stats.record(build_s + (t2 - t1), t3 - t2)
             if not ok or not np.all(np.isfinite(u)):
                 self.stats.failures += 1
+                self._lam[n] = 0.0
                 continue  # keep last good forces
-            self._warm[n], self._warm_key[n] = active, key
+            if cfg.warm_start:
+                self._lam[n] = 0.0
+                if lam_new is not None:
+                    self._lam[n, js, ls, :3] = lam_new[: 3 * nf].reshape(nf, 3)
+                    self._lam[n, js, ls, 3:] = lam_new[3 * nf:].reshape(nf, 4)
             u0 = np.zeros((4, 3))
             u0[first_legs] = u.reshape(nf, 3)[first_rows]
             out[n] = u0

@@ -1,8 +1,9 @@
 """Dense QP solver adapters, called directly (no qpsolvers layer on the hot path).
 
 Problem:  minimise ½ xᵀHx + fᵀx  s.t.  lb ≤ x ≤ ub,  lA ≤ A x ≤ uA.
-``solve`` returns (x, ok, active) where ``active`` is a warm-start hint the same solver understands
-(for daqp: the sense vector of the previous solution's active constraints).
+``solve`` returns (x, ok, lam): ``lam`` are the multipliers of [bounds; rows] (daqp only; None otherwise),
+and ``warm`` may pass a guess of them back in (daqp's ``dual_start``: the sign of each multiplier picks the
+upper or lower side of an initially active constraint).
 """
 
 from __future__ import annotations
@@ -24,14 +25,13 @@ def solve_daqp(H, f, A, lb, ub, lA, uA, warm=None):
 
     bu = np.concatenate([ub, uA])
     bl = np.concatenate([lb, lA])
-    if warm is not None and warm.shape == bu.shape:
-        sense = warm.astype(np.int32)
+    sense = np.zeros(bu.shape[0], dtype=np.int32)
+    if warm is not None and warm.shape == bu.shape and np.any(warm):
+        x, _, flag, info = daqp.solve(H, f, A, bu, bl, sense, dual_start=warm)
     else:
-        sense = np.zeros(bu.shape[0], dtype=np.int32)
-    x, _, flag, info = daqp.solve(H, f, A, bu, bl, sense)
+        x, _, flag, info = daqp.solve(H, f, A, bu, bl, sense)
     ok = flag >= 1
-    active = (np.abs(info["lam"]) > 1e-12).astype(np.int32) if ok else None
-    return x, ok, active
+    return x, ok, (np.asarray(info["lam"]) if ok else None)
 
 
 def solve_proxsuite(H, f, A, lb, ub, lA, uA, warm=None):

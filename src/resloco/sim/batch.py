@@ -69,7 +69,8 @@ class BatchSim:
         """The fall test, (fallen, shin contact), each (N,) bool. Fallen: a trunk, hip or thigh geom on
         the ground, |roll| or |pitch| > 1 rad, or the trunk origin (p_w (N, 3)) lower than half the
         nominal height above the terrain under it; rpy (N, 3)."""
-        ground = np.array([w.cfg.terrain.height_at(np.array([p[0]]), np.array([p[1]]))[0]
+        ground = np.array([0.0 if w.cfg.terrain.is_flat else
+                           w.cfg.terrain.height_at(np.array([p[0]]), np.array([p[1]]))[0]
                            for w, p in zip(self.worlds, p_w)])
         low = p_w[:, 2] - ground < 0.5 * go1.NOMINAL_HEIGHT
         tilt = (np.abs(rpy[:, 0]) > 1.0) | (np.abs(rpy[:, 1]) > 1.0)

@@ -114,6 +114,11 @@ class World:
         self.ground_geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] == 0])
         calves = {m.body(f"{leg}_calf").id for leg in go1.LEG_ORDER}
         self.shin_geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] in calves])
+        # geom class for the contact tests: 0 ground, 1 foot, 2 shin (calf), 3 any other robot geom
+        self._geom_class = np.full(m.ngeom, 3, dtype=np.int8)
+        self._geom_class[self.shin_geoms] = 2
+        self._geom_class[self.foot_geoms] = 1
+        self._geom_class[self.ground_geoms] = 0
         self._trunk_mass0 = float(m.body_mass[self.trunk_id])
         self._trunk_inertia0 = m.body_inertia[self.trunk_id].copy()
         self._trunk_ipos0 = m.body_ipos[self.trunk_id].copy() - np.asarray(cfg.com_offset)
@@ -186,11 +191,6 @@ class World:
         d = self.data
         if d.ncon == 0:
             return False, False
-        g = d.contact.geom
-        ground = np.isin(g, self.ground_geoms)
-        other = np.where(ground[:, 0], g[:, 1], np.where(ground[:, 1], g[:, 0], -1))
-        other = other[(other >= 0) & ~np.isin(other, self.foot_geoms)]
-        if other.size == 0:
-            return False, False
-        shin = np.isin(other, self.shin_geoms)
-        return bool(np.any(~shin)), bool(np.any(shin))
+        c = self._geom_class[d.contact.geom]  # (ncon, 2)
+        other = np.where(c[:, 0] == 0, c[:, 1], np.where(c[:, 1] == 0, c[:, 0], 1))
+        return bool(np.any(other == 3)), bool(np.any(other == 2))
