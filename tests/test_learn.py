@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from resloco.learn.env import NUM_ACTIONS, NUM_OBS, EnvConfig, ResidualFootstepEnv
-from resloco.learn.train import PPOConfig, TrainConfig, train
+from resloco.learn.train import CurriculumConfig, PPOConfig, TrainConfig, train
 from resloco.sim.randomize import RandomizationRanges
 
 FLAT = RandomizationRanges(terrain_kinds=("flat",), terrain_probs=(1.0,))
@@ -72,6 +72,36 @@ def test_smoke_training_checkpoint_and_resume(tmp_path, workers):
     assert changed  # PPO really updated the policy
     with pytest.raises(ValueError, match="resume"):
         train(cfg, str(tmp_path / "empty"), resume=True, progress=False)
+
+
+def test_curriculum_scales_the_ranges_and_moves_with_the_fall_hazard():
+    full = RandomizationRanges()
+    easy = full.scaled(0.0)
+    assert easy.cmd_vel == ((0.0, 0.0),) * 3 and easy.friction == (1.0, 1.0) and easy.bumpiness == (0.0, 0.0)
+    half = full.scaled(0.5)
+    assert half.cmd_vel[0] == (-1.0, 1.0) and half.friction == (0.7, 1.0) and half.payload_mass == (-0.5, 2.5)
+    assert full.scaled(1.0) == full
+    with pytest.raises(ValueError, match="level"):
+        full.scaled(1.5)
+    c = CurriculumConfig(start=0.2, step=0.05, up_below=0.3, down_above=1.0)
+    assert c.next_level(0.2, 0.1) == 0.25 and c.next_level(0.2, 2.0) == 0.15 and c.next_level(0.2, 0.5) == 0.2
+    assert c.next_level(1.0, 0.0) == 1.0 and c.next_level(0.0, 5.0) == 0.0
+    assert CurriculumConfig(enabled=False).next_level(0.3, 5.0) == 1.0
+    # episodes drawn at level 0 have no command and no tilt
+    env = ResidualFootstepEnv(EnvConfig(num_envs=2, seed=0, ranges=FLAT, level=0.0))
+    assert np.all(env.cmd == 0.0) and all(np.all(p.init_rpy == 0.0) for p in env._params)
+
+
+def test_resume_continues_the_curriculum_level(tmp_path):
+    cur = CurriculumConfig(start=0.4, step=0.1, up_below=1e9, down_above=2e9)  # always up
+    cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=1, ranges=FLAT), ppo=PPOConfig(num_steps_per_env=4),
+                      iterations=2, workers=1, save_every=1, curriculum=cur)
+    out = str(tmp_path / "run")
+    train(cfg, out, progress=False)
+    train(replace(cfg, iterations=3), out, resume=True, progress=False)
+    with open(os.path.join(out, "curve.csv")) as f:
+        levels = [float(r["level"]) for r in csv.DictReader(f)]
+    assert levels == pytest.approx([0.4, 0.5, 0.6])
 
 
 def test_dataset_is_collected_in_chunks(tmp_path):

@@ -89,8 +89,11 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--save-every", type=int, default=5)
     t.add_argument("--randomize-mpc-weights", action="store_true")
     t.add_argument("--resume", action="store_true")
+    t.add_argument("--no-curriculum", action="store_true", help="train on the full Table I ranges from the start")
+    t.add_argument("--curriculum-start", type=float, default=0.2, help="first curriculum level, in [0, 1]")
     t.add_argument("--dataset", default=None, help="collect the residual-dynamics dataset into this folder")
     t.add_argument("--dataset-max-samples", type=int, default=None, help="per worker")
+    t.add_argument("--dataset-env-stride", type=int, default=1, help="record every k-th env only")
     return p
 
 
@@ -170,20 +173,24 @@ def cmd_experiment(a) -> int:
 
 def cmd_train(a) -> int:
     from resloco.learn.env import EnvConfig
-    from resloco.learn.train import TrainConfig, train
+    from resloco.learn.train import CurriculumConfig, TrainConfig, train
     from resloco.sim.randomize import RandomizationRanges
 
     for flag, v, lo in (("--iterations", a.iterations, 1), ("--num-envs", a.num_envs, 1), ("--workers", a.workers, 1),
-                        ("--save-every", a.save_every, 1)):
+                        ("--save-every", a.save_every, 1), ("--dataset-env-stride", a.dataset_env_stride, 1)):
         if v < lo:
             raise ValueError(f"{flag} {v} must be >= {lo}")
     if a.workers > a.num_envs:
         raise ValueError(f"--workers {a.workers} must not exceed --num-envs {a.num_envs}")
     env = EnvConfig(num_envs=a.num_envs, seed=a.seed,
                     ranges=RandomizationRanges(randomize_mpc_weights=a.randomize_mpc_weights),
-                    dataset_dir=a.dataset, dataset_max_samples=a.dataset_max_samples)
+                    dataset_dir=a.dataset, dataset_max_samples=a.dataset_max_samples,
+                    dataset_env_stride=a.dataset_env_stride)
+    if not 0.0 <= a.curriculum_start <= 1.0:
+        raise ValueError(f"--curriculum-start {a.curriculum_start} is invalid; allowed: 0 to 1")
+    cur = CurriculumConfig(enabled=not a.no_curriculum, start=a.curriculum_start)
     res = train(TrainConfig(env=env, iterations=a.iterations, workers=a.workers, save_every=a.save_every,
-                            seed=a.seed), a.out, resume=a.resume, progress=True)
+                            seed=a.seed, curriculum=cur), a.out, resume=a.resume, progress=True)
     print(json.dumps(res, indent=1))
     return 0
 

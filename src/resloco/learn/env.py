@@ -55,6 +55,9 @@ class EnvConfig:
     episode_length: int = 1000
     """Ticks per episode (10 s at 100 Hz)."""
     ranges: RandomizationRanges = field(default_factory=RandomizationRanges)
+    level: float = 1.0
+    """Curriculum level in [0, 1]: episodes are drawn from ``ranges.scaled(level)``; training moves it
+    (see ``CurriculumConfig``), evaluation keeps the full ranges."""
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     dp_scale: tuple[float, float, float] = DP_SCALE
     dphi_scale: float = DPHI_SCALE
@@ -69,10 +72,19 @@ class EnvConfig:
     """Half-extent of each world's terrain (m); leaving it ends the episode as a time-out."""
     rebuild_every: int = 5
     """Rebuild a world with a fresh terrain every this many of its resets (terrain is compiled in)."""
+    max_pushes: int = 3
+    """Random pushes per episode, 0 to this many (an addition to Table I: the robustness experiments push
+    the robot, and the residual-dynamics dataset should contain pushes)."""
+    push_force: float = 80.0
+    """Largest push (N, horizontal, random direction) at curriculum level 1; scaled by the level."""
+    push_duration: tuple[float, float] = (0.1, 0.3)
+    """Range of a push's duration (s)."""
     dataset_dir: str | None = None
     """Collect residual-dynamics samples (o_RD, f̂) here while training; None disables."""
     dataset_max_samples: int | None = None
     """Stop collecting after this many samples per writer (None: no limit)."""
+    dataset_env_stride: int = 1
+    """Record only every this-many-th env (whole episodes, so history windows stay consecutive)."""
     dataset_chunk: int = 50_000
     """Samples per on-disk chunk."""
     writer_id: int = 0
@@ -88,6 +100,7 @@ class ResidualFootstepEnv(VecEnv):
         self.device = device
         self.episode_length_buf = torch.zeros(N, dtype=torch.long)
         self._episode_count = np.zeros(N, dtype=np.int64)
+        self.set_level(cfg.level)
         self._params = [self._sample(i) for i in range(N)]
         self.sim = BatchSim([self._world_config(p) for p in self._params])
         self.ctl = make_controller("res-dyn", N, cfg.controller)
@@ -111,7 +124,29 @@ class ResidualFootstepEnv(VecEnv):
     def _sample(self, i: int):
         """Episode parameters of env i's current episode: deterministic in (seed, env, episode count)."""
         rng = episode_rng(self.cfg.seed, int(i * 1_000_003 + self._episode_count[i]))
-        return sample_episode(rng, self.cfg.ranges)
+        return sample_episode(rng, self._ranges)
+
+    def _pushes(self, i: int) -> tuple:
+        """Random pushes of env i's current episode (their own generator, so Table I draws are unchanged)."""
+        from resloco.sim.world import Push
+
+        c = self.cfg
+        if c.max_pushes <= 0 or c.push_force <= 0 or self.level <= 0:
+            return ()
+        rng = episode_rng(c.seed + 104_729, int(i * 1_000_003 + self._episode_count[i]))
+        t0 = c.controller.gait.settle_time + c.cmd_ramp + 0.5
+        t1 = c.episode_length * c.controller.mpc_period
+        out = []
+        for _ in range(int(rng.integers(0, c.max_pushes + 1))):
+            f, ang = rng.uniform(0.0, c.push_force * self.level), rng.uniform(0.0, 2.0 * np.pi)
+            out.append(Push(float(rng.uniform(t0, max(t0, t1))), (f * np.cos(ang), f * np.sin(ang), 0.0),
+                            float(rng.uniform(*c.push_duration))))
+        return tuple(out)
+
+    def set_level(self, level: float) -> None:
+        """Curriculum level for the episodes that start from now on."""
+        self._ranges = self.cfg.ranges.scaled(float(level))
+        self.level = float(level)
 
     def _world_config(self, p) -> WorldConfig:
         from dataclasses import replace
@@ -132,6 +167,7 @@ class ResidualFootstepEnv(VecEnv):
                 self.sim.worlds[i].randomize(friction=p.friction, payload_mass=p.payload_mass,
                                              com_offset=tuple(p.com_offset))
             self.cmd[i] = p.cmd
+            self.sim.worlds[i].set_pushes(self._pushes(i))
         rpy = [tuple(self._params[i].init_rpy) for i in range(self.num_envs)]
         dz = [float(self._params[i].init_dz) for i in range(self.num_envs)]
         self.sim.reset(idx, rpy=rpy, dz=dz)
@@ -164,9 +200,11 @@ class ResidualFootstepEnv(VecEnv):
         st = self._state()
         f_hat = self.ctl.rd.value()
         if self.dataset is not None:
+            k = slice(None, None, self.cfg.dataset_env_stride)
             o_rd = np.concatenate([st.rpy, st.omega_b, st.q, st.qd, tau, self._f_prev], axis=1)
-            ep = np.arange(N) * 1_000_003 + self._episode_count
-            self.dataset.add(o_rd, f_hat, ep, self.episode_length_buf.numpy())
+            # episode id unique across workers and resumed runs: (env seed, env index, episode count)
+            ep = ((self.cfg.seed % 1_000_000) * 10**6 + np.arange(N)) * 10**6 + self._episode_count
+            self.dataset.add(o_rd[k], f_hat[k], ep[k], self.episode_length_buf.numpy()[k])
         self._f_prev = f_hat
         failed, out = self._failed(st)
         self.episode_length_buf += 1

@@ -62,9 +62,40 @@ class PPOConfig:
 
 
 @dataclass(frozen=True)
+class CurriculumConfig:
+    """Automatic curriculum over the Table I ranges (``RandomizationRanges.scaled``). After every PPO
+    iteration the fall hazard, falls per episode length of walking (falls / env steps × episode length),
+    moves the level: up by ``step`` below ``up_below``, down by ``step`` above ``down_above``."""
+
+    enabled: bool = True
+    start: float = 0.2
+    step: float = 0.05
+    up_below: float = 0.3
+    down_above: float = 1.0
+
+    def __post_init__(self):
+        if not 0.0 <= self.start <= 1.0:
+            raise ValueError(f"curriculum start={self.start!r} is invalid; allowed: 0 <= start <= 1")
+        if not (0.0 < self.step <= 1.0 and 0.0 <= self.up_below < self.down_above):
+            raise ValueError(f"curriculum step={self.step!r}, up_below={self.up_below!r}, "
+                             f"down_above={self.down_above!r} are invalid; allowed: 0 < step <= 1, "
+                             "0 <= up_below < down_above")
+
+    def next_level(self, level: float, hazard: float) -> float:
+        if not self.enabled:
+            return 1.0
+        if hazard < self.up_below:
+            level += self.step
+        elif hazard > self.down_above:
+            level -= self.step
+        return float(np.clip(round(level, 6), 0.0, 1.0))
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     iterations: int = 500
     """PPO iterations; each is num_envs × num_steps_per_env policy steps (20 000 by default)."""
     workers: int = 2
@@ -82,8 +113,10 @@ class _EpisodeStats:
         self.done_len: list[float] = []
         self.fails = 0
         self.dones = 0
+        self.steps = 0
 
     def update(self, rew, done, timeout) -> None:
+        self.steps += len(rew)
         self.ret += rew
         self.len += 1
         d = np.flatnonzero(done)
@@ -97,8 +130,9 @@ class _EpisodeStats:
     def pop(self) -> dict:
         out = {"mean_return": float(np.mean(self.done_ret)) if self.done_ret else float("nan"),
                "mean_episode_length": float(np.mean(self.done_len)) if self.done_len else float("nan"),
-               "failure_rate": self.fails / max(self.dones, 1)}
-        self.done_ret, self.done_len, self.fails, self.dones = [], [], 0, 0
+               "failure_rate": self.fails / max(self.dones, 1),
+               "falls_per_step": self.fails / max(self.steps, 1)}
+        self.done_ret, self.done_len, self.fails, self.dones, self.steps = [], [], 0, 0, 0
         return out
 
 
@@ -141,7 +175,15 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
 
         start_guess = int(torch.load(ckpt, weights_only=False, map_location="cpu")["iter"]) + 1
         cfg = replace(cfg, env=replace(cfg.env, seed=cfg.env.seed + 7919 * start_guess))
-    env = _StatsEnv(make_env(cfg))
+    level = cfg.curriculum.start if cfg.curriculum.enabled else 1.0
+    if resume:
+        prev = _read_curve(os.path.join(out, "curve.csv"))
+        if prev and "level" in prev[-1]:  # the level the last saved iteration moved to
+            level = cfg.curriculum.next_level(float(prev[-1]["level"]), float(prev[-1]["fall_hazard"]))
+    from dataclasses import replace as _replace
+
+    cfg_run = _replace(cfg, env=_replace(cfg.env, level=level))
+    env = _StatsEnv(make_env(cfg_run))
     runner = OnPolicyRunner(env, cfg.ppo.rsl_rl(), log_dir=None, device="cpu")
     env.obs_now = env.get_observations()
     start = 0
@@ -171,8 +213,9 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
             losses = _iteration(runner, env, cfg.ppo.num_steps_per_env)
             stats = env.stats.pop()
             dt = time.time() - t_it
+            hazard = stats.pop("falls_per_step") * cfg.env.episode_length
             rows.append({"iteration": it, "policy_steps": (it + 1) * steps_per_it,
-                         "steps_per_s": steps_per_it / dt, **stats,
+                         "steps_per_s": steps_per_it / dt, **stats, "fall_hazard": hazard, "level": level,
                          **{f"loss_{k}": float(v) for k, v in losses.items()}})
             if writer is not None:
                 for k, v in rows[-1].items():
@@ -180,7 +223,11 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
                         writer.add_scalar(f"train/{k}", float(v), it)
             if bar is not None:
                 bar.update(1)
-                bar.set_postfix(ret=f"{stats['mean_return']:.1f}", fail=f"{stats['failure_rate']:.2f}")
+                bar.set_postfix(ret=f"{stats['mean_return']:.1f}", hazard=f"{hazard:.2f}", level=f"{level:.2f}")
+            new_level = cfg.curriculum.next_level(level, hazard)
+            if new_level != level:
+                level = new_level
+                env.set_level(level)
             if (it + 1) % cfg.save_every == 0 or it + 1 == cfg.iterations:
                 _save(runner, ckpt, it)
                 _write_curve(curve_path, rows)

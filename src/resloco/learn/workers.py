@@ -31,6 +31,8 @@ def _worker(conn, cfg: EnvConfig) -> None:
             obs, rew, done, extras = env.step(torch.from_numpy(arg))
             conn.send((obs["policy"].numpy(), rew.numpy(), done.numpy(), extras["time_outs"].numpy(),
                        {k: float(v) for k, v in extras["log"].items()}))
+        elif cmd == "level":
+            env.set_level(arg)
         elif cmd == "close":
             if env.dataset is not None:
                 env.dataset.flush()
@@ -65,6 +67,7 @@ class ParallelEnv(VecEnv):
             self.conns.append(parent)
             self.procs.append(p)
         self.obs = np.concatenate([c.recv() for c in self.conns], axis=0)
+        self.level = cfg.level
 
     def get_observations(self) -> TensorDict:
         o = torch.from_numpy(self.obs.copy())
@@ -84,6 +87,11 @@ class ParallelEnv(VecEnv):
         logs = {k: float(np.mean([p[4][k] for p in parts])) for k in parts[0][4]}
         return (self.get_observations(), torch.from_numpy(rew), torch.from_numpy(done),
                 {"time_outs": torch.from_numpy(to), "log": logs})
+
+    def set_level(self, level: float) -> None:
+        for c in self.conns:
+            c.send(("level", float(level)))
+        self.level = float(level)
 
     def close(self) -> None:
         for c in self.conns:

@@ -6,7 +6,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -91,6 +91,29 @@ class RandomizationRanges:
                 f"RandomizationRanges.terrain_probs={self.terrain_probs!r} is invalid; allowed: "
                 f"{len(self.terrain_kinds)} non-negative values with a positive sum"
             )
+
+    def scaled(self, level: float) -> RandomizationRanges:
+        """These ranges shrunk towards the easiest episode by a curriculum ``level`` in [0, 1] (1 = these
+        ranges unchanged). Command, CoM offset, initial rotation and height, payload and bumpiness are
+        scaled towards 0; friction's lower end moves towards its upper end. Terrain kinds and the MPC
+        weight ranges are kept."""
+        if not 0.0 <= level <= 1.0:
+            raise ValueError(f"curriculum level={level!r} is invalid; allowed: 0 <= level <= 1")
+
+        def sc(pair):
+            return (pair[0] * level, pair[1] * level)
+
+        lo, hi = self.friction
+        return replace(
+            self,
+            cmd_vel=tuple(sc(p) for p in self.cmd_vel),
+            friction=(hi - level * (hi - lo), hi),
+            payload_mass=sc(self.payload_mass),
+            bumpiness=sc(self.bumpiness),
+            com_offset=tuple(sc(p) for p in self.com_offset),
+            init_rpy_deg=tuple(sc(p) for p in self.init_rpy_deg),
+            init_dz=sc(self.init_dz),
+        )
 
 
 @dataclass(frozen=True, eq=False)

@@ -125,6 +125,12 @@ class World:
         self._friction_geoms = np.r_[self.foot_geoms, self.ground_geoms]
         self.payload_mass = cfg.payload_mass
         self.payload_attached = False
+        self.pushes: tuple[Push, ...] = tuple(cfg.pushes)
+
+    def set_pushes(self, pushes) -> None:
+        """Replace the pushes (times relative to the next :meth:`reset`); no recompilation."""
+        self.pushes = tuple(pushes)
+        self.data.xfrc_applied[self.trunk_id, :3] = 0.0
 
     def randomize(self, friction: float, payload_mass: float, com_offset=(0.0, 0.0, 0.0)) -> None:
         """Change friction, payload mass and trunk CoM offset in place (no recompilation); takes effect
@@ -173,14 +179,14 @@ class World:
     @property
     def has_events(self) -> bool:
         """Whether :meth:`apply_events` can change anything (a pending payload, or pushes)."""
-        return bool(self.cfg.pushes) or (not self.payload_attached and self.payload_mass != 0)
+        return bool(self.pushes) or (not self.payload_attached and self.payload_mass != 0)
 
     def apply_events(self, t: float) -> None:
         """Payload attachment and push forces at simulated time t (call before each step)."""
         if not self.payload_attached and self.payload_mass != 0 and t >= self.cfg.payload_at:
             self.set_payload(True)
         f = np.zeros(3)
-        for p in self.cfg.pushes:
+        for p in self.pushes:
             if p.time <= t < p.time + p.duration:
                 f += p.force
         self.data.xfrc_applied[self.trunk_id, :3] = f
