@@ -37,7 +37,8 @@ def _parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="simulate one episode and write summary.json, traces, plots")
     r.add_argument("--controller", default="vanilla-mpc", help="vanilla-mpc | res-dyn | res-all")
     r.add_argument("--policy", default=None, help="res-all: π_RF checkpoint (default: the shipped one)")
-    r.add_argument("--rd", default="analytic", help="residual dynamics: analytic (learned: later)")
+    r.add_argument("--rd", default="analytic", help="residual dynamics: analytic | learned (π_RD)")
+    r.add_argument("--rd-checkpoint", default=None, help="--rd learned: π_RD checkpoint (default: the shipped one)")
     r.add_argument("--rd-source", default="commanded", help="forces in the analytic residual: commanded | measured")
     r.add_argument("--terrain", default="flat", help="flat | rough | stepped | stairs")
     r.add_argument("--terrain-height", default="0.05", help="h_env: max height difference (m)")
@@ -74,7 +75,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--workers", type=int, default=2)
 
     e = sub.add_parser("eval", help="held-out Table I evaluation set, per controller")
-    e.add_argument("--controllers", default="vanilla-mpc,res-dyn,res-all")
+    e.add_argument("--controllers", default="vanilla-mpc,res-dyn,res-all",
+                   help="comma-separated controller[:rd[:estimator]], e.g. res-all,res-all:learned:kf")
+    e.add_argument("--rd-checkpoint", default=None, help="π_RD checkpoint for :learned variants")
     e.add_argument("--episodes", type=int, default=200)
     e.add_argument("--seed", type=int, default=1000)
     e.add_argument("--policy", default=None)
@@ -89,11 +92,31 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--save-every", type=int, default=5)
     t.add_argument("--randomize-mpc-weights", action="store_true")
     t.add_argument("--resume", action="store_true")
+    t.add_argument("--init-std", type=float, default=0.2, help="initial action noise of the policy")
     t.add_argument("--no-curriculum", action="store_true", help="train on the full Table I ranges from the start")
     t.add_argument("--curriculum-start", type=float, default=0.2, help="first curriculum level, in [0, 1]")
     t.add_argument("--dataset", default=None, help="collect the residual-dynamics dataset into this folder")
     t.add_argument("--dataset-max-samples", type=int, default=None, help="per worker")
     t.add_argument("--dataset-env-stride", type=int, default=1, help="record every k-th env only")
+
+    f = sub.add_parser("fit-rd", help="train π_RD (learned residual dynamics) on the collected dataset")
+    f.add_argument("--dataset", default="runs/rd_dataset")
+    f.add_argument("--out", default="runs/fit_rd")
+    f.add_argument("--history", type=int, default=4)
+    f.add_argument("--epochs", type=int, default=40)
+    f.add_argument("--samples-per-epoch", type=int, default=1_000_000)
+    f.add_argument("--batch-size", type=int, default=4096)
+    f.add_argument("--lr", type=float, default=1e-3)
+    f.add_argument("--feedback-noise", type=float, default=0.1)
+    f.add_argument("--max-samples", type=int, default=None)
+    f.add_argument("--patience", type=int, default=5)
+    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--resume", action="store_true")
+
+    o = sub.add_parser("export", help="export π_RF and / or π_RD to ONNX and check parity with PyTorch")
+    o.add_argument("--policy", default=None, help="π_RF checkpoint (resloco train)")
+    o.add_argument("--rd", default=None, help="π_RD checkpoint (resloco fit-rd)")
+    o.add_argument("--out", default="runs/export")
     return p
 
 
@@ -121,7 +144,7 @@ def _world_from_args(a):
 
 
 def cmd_run(a) -> int:
-    from resloco.experiments.controllers import check_controller, check_rd
+    from resloco.controllers import check_controller, check_rd
     from resloco.experiments.episode import EpisodeConfig, check_estimator, run_episodes
     from resloco.experiments.report import write_run
 
@@ -132,7 +155,7 @@ def cmd_run(a) -> int:
     ep = EpisodeConfig(world=world, cmd=_floats(a.cmd, 3, "--cmd"), duration=_positive(a.duration, "--duration"),
                        seed=a.seed)
     res = run_episodes([ep], controller=a.controller, estimator=a.estimator, progress=sys.stderr.isatty(),
-                       rd=a.rd, rd_source=a.rd_source, policy=a.policy)[0]
+                       rd=a.rd, rd_source=a.rd_source, policy=a.policy, rd_checkpoint=a.rd_checkpoint)[0]
     write_run(res, ep, a.out, video=a.video, argv=sys.argv[1:])
     print(json.dumps(res["summary"], indent=1))
     return 0
@@ -173,7 +196,7 @@ def cmd_experiment(a) -> int:
 
 def cmd_train(a) -> int:
     from resloco.learn.env import EnvConfig
-    from resloco.learn.train import CurriculumConfig, TrainConfig, train
+    from resloco.learn.train import CurriculumConfig, PPOConfig, TrainConfig, train
     from resloco.sim.randomize import RandomizationRanges
 
     for flag, v, lo in (("--iterations", a.iterations, 1), ("--num-envs", a.num_envs, 1), ("--workers", a.workers, 1),
@@ -189,22 +212,46 @@ def cmd_train(a) -> int:
     if not 0.0 <= a.curriculum_start <= 1.0:
         raise ValueError(f"--curriculum-start {a.curriculum_start} is invalid; allowed: 0 to 1")
     cur = CurriculumConfig(enabled=not a.no_curriculum, start=a.curriculum_start)
+    if not a.init_std > 0:
+        raise ValueError(f"--init-std {a.init_std} must be > 0")
+    ppo = PPOConfig(init_std=a.init_std)
     res = train(TrainConfig(env=env, iterations=a.iterations, workers=a.workers, save_every=a.save_every,
-                            seed=a.seed, curriculum=cur), a.out, resume=a.resume, progress=True)
+                            seed=a.seed, curriculum=cur, ppo=ppo), a.out, resume=a.resume, progress=True)
     print(json.dumps(res, indent=1))
     return 0
 
 
 def cmd_eval(a) -> int:
-    from resloco.experiments.controllers import check_controller
-    from resloco.experiments.evaluate import evaluate
+    from resloco.experiments.evaluate import evaluate, parse_variant
 
     names = tuple(n.strip() for n in a.controllers.split(",") if n.strip())
     for n in names:
-        check_controller(n)
+        parse_variant(n)
     if a.episodes < 1:
         raise ValueError(f"--episodes {a.episodes} must be >= 1")
-    evaluate(names, out=a.out, seed=a.seed, n=a.episodes, policy=a.policy)
+    evaluate(names, out=a.out, seed=a.seed, n=a.episodes, policy=a.policy, rd_checkpoint=a.rd_checkpoint)
+    return 0
+
+
+def cmd_fit_rd(a) -> int:
+    from resloco.learn.fit_rd import FitConfig, fit_rd
+
+    if not os.path.isdir(a.dataset):
+        raise ValueError(f"--dataset {a.dataset!r} is not a folder; collect one with `resloco train --dataset DIR`")
+    cfg = FitConfig(dataset=a.dataset, history=a.history, epochs=a.epochs, samples_per_epoch=a.samples_per_epoch,
+                    batch_size=a.batch_size, lr=a.lr, feedback_noise=a.feedback_noise, max_samples=a.max_samples,
+                    patience=a.patience, seed=a.seed)
+    m = fit_rd(cfg, a.out, resume=a.resume, progress=sys.stderr.isatty())
+    print(json.dumps({k: m[k] for k in ("train_samples", "heldout_samples", "fit_seconds", "r2_teacher_forced",
+                                        "r2_closed_loop")}, indent=1))
+    return 0
+
+
+def cmd_export(a) -> int:
+    from resloco.deploy import export_onnx, parity
+
+    paths = export_onnx(a.out, policy=a.policy, rd=a.rd)
+    print(json.dumps({"files": paths, "max_abs_diff_vs_torch": parity(paths, policy=a.policy, rd=a.rd)}, indent=1))
     return 0
 
 
@@ -232,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
     try:
         return {"run": cmd_run, "demo": cmd_demo, "bench": cmd_bench, "experiment": cmd_experiment,
-                "train": cmd_train, "eval": cmd_eval}[a.command](a)
+                "train": cmd_train, "eval": cmd_eval, "fit-rd": cmd_fit_rd, "export": cmd_export}[a.command](a)
     except ValueError as e:
         print(f"resloco {a.command}: error: {e}", file=sys.stderr)
         return 2

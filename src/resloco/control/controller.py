@@ -93,6 +93,7 @@ class Controller:
         self.x_ref = np.zeros((N, 12))
         self.p_des_xy = np.zeros((N, 2))
         self.v_mean_w = np.zeros((N, 3))
+        self.last_tau = np.zeros((N, 12))
 
     # ------------------------------------------------------------------ residual interface
     def set_footstep_residual(self, dp_h: np.ndarray | None = None, dphi: np.ndarray | None = None) -> None:
@@ -171,6 +172,7 @@ class Controller:
         if mpc_tick:  # 100 Hz; a leg that switches between ticks keeps the last forces until the next one
             self._plan_and_solve(state, x, feet_w, cmd)
         tau = self._leg_torques(state, qL, pb, J)
+        self.last_tau = tau
         self.tick += 1
         return tau
 

@@ -24,7 +24,7 @@ import numpy as np
 from resloco.control.controller import ControllerConfig
 from resloco.control.srbd import matrix_from_quat, rpy_from_matrix
 from resloco.control.state import RobotState
-from resloco.experiments.controllers import check_controller, make_controller
+from resloco.controllers import check_controller, make_controller
 from resloco.planning.footstep import yaw_rotation
 from resloco.residual.footstep import scale_action
 from resloco.robots import go1
@@ -95,14 +95,16 @@ class Estimator:
 def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
                  ctrl_cfg: ControllerConfig = ControllerConfig(), estimator: str = "ground-truth",
                  record: bool = True, progress: bool = False, rd: str = "analytic",
-                 rd_source: str = "commanded", policy: str | None = None) -> list[dict]:
+                 rd_source: str = "commanded", policy: str | None = None,
+                 rd_checkpoint: str | None = None) -> list[dict]:
     """Run all episodes as one batch (same duration: the longest; shorter ones stop early).
     Returns one result dict per episode: ``summary`` (DESIGN §5 keys) and ``trace`` (arrays) if recorded."""
     check_controller(controller)
     N = len(episodes)
     sim = BatchSim([e.world for e in episodes])
     sim.reset(rpy=[e.init_rpy for e in episodes], dz=[e.init_dz for e in episodes])
-    ctl = make_controller(controller, N, ctrl_cfg, rd=rd, rd_source=rd_source, policy=policy)
+    ctl = make_controller(controller, N, ctrl_cfg, rd=rd, rd_source=rd_source, policy=policy,
+                          rd_checkpoint=rd_checkpoint)
     pol = ctl.footstep_policy
     measured = getattr(ctl.rd, "source", None) == "measured"
     est = Estimator(estimator, sim, ctl.gait)

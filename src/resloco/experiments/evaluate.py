@@ -28,18 +28,36 @@ def eval_set(seed: int = 1000, n: int = 200, duration: float = 10.0,
     return eps
 
 
+def parse_variant(spec: str) -> tuple[str, str, str]:
+    """"controller[:rd[:estimator]]" -> (controller, rd, estimator), e.g. "res-all:learned:kf"."""
+    from resloco.controllers import check_controller, check_rd
+    from resloco.experiments.episode import check_estimator
+
+    parts = spec.split(":")
+    if len(parts) > 3:
+        raise ValueError(f"controller variant {spec!r} is malformed; expected controller[:rd[:estimator]]")
+    name, rd, est = (parts + ["analytic", "ground-truth"][len(parts) - 1:])[:3]
+    check_controller(name)
+    check_rd(rd)
+    check_estimator(est)
+    return name, rd, est
+
+
 def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-all"), out: str = "runs/eval", seed: int = 1000,
-             n: int = 200, batch: int = 50, policy: str | None = None) -> dict:
+             n: int = 200, batch: int = 50, policy: str | None = None, rd_checkpoint: str | None = None) -> dict:
+    """Each entry of ``controllers`` is a variant "controller[:rd[:estimator]]"."""
+    variants = [parse_variant(c) for c in controllers]
     os.makedirs(out, exist_ok=True)
     eps = eval_set(seed, n)
     result = {}
-    for name in controllers:
+    for spec, (name, rd, est) in zip(controllers, variants):
         summaries = []
         for i in range(0, n, batch):
-            rs = run_episodes(eps[i:i + batch], controller=name, record=True, progress=True, policy=policy)
+            rs = run_episodes(eps[i:i + batch], controller=name, record=True, progress=True, policy=policy,
+                              rd=rd, estimator=est, rd_checkpoint=rd_checkpoint)
             summaries += [r["summary"] for r in rs]
         ev = [s["rms_vel_error"] for s in summaries if s["rms_vel_error"] is not None]
-        result[name] = {"success_rate": float(np.mean([s["success"] for s in summaries])),
+        result[spec] = {"success_rate": float(np.mean([s["success"] for s in summaries])),
                         "rms_vel_error_mean": float(np.mean(ev)) if ev else None,
                         "rms_vel_error_median": float(np.median(ev)) if ev else None,
                         "episodes": summaries}

@@ -14,8 +14,7 @@ import os
 import numpy as np
 
 from resloco.experiments.report import atomic_write
-
-OBS_RD_DIM = 54
+from resloco.residual.learned import OBS_RD_DIM  # noqa: F401  (re-exported: the dataset's o_RD width)
 
 
 class DatasetWriter:

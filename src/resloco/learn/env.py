@@ -27,8 +27,9 @@ from tensordict import TensorDict
 
 from resloco.control.controller import ControllerConfig
 from resloco.control.state import RobotState
-from resloco.experiments.controllers import make_controller
+from resloco.controllers import make_controller
 from resloco.planning.footstep import yaw_rotation
+from resloco.residual.learned import build_frame
 from resloco.sim.batch import BatchSim
 from resloco.sim.randomize import RandomizationRanges, episode_rng, sample_episode
 from resloco.sim.world import World, WorldConfig
@@ -201,7 +202,7 @@ class ResidualFootstepEnv(VecEnv):
         f_hat = self.ctl.rd.value()
         if self.dataset is not None:
             k = slice(None, None, self.cfg.dataset_env_stride)
-            o_rd = np.concatenate([st.rpy, st.omega_b, st.q, st.qd, tau, self._f_prev], axis=1)
+            o_rd = build_frame(st, tau, self._f_prev)
             # episode id unique across workers and resumed runs: (env seed, env index, episode count)
             ep = ((self.cfg.seed % 1_000_000) * 10**6 + np.arange(N)) * 10**6 + self._episode_count
             self.dataset.add(o_rd[k], f_hat[k], ep[k], self.episode_length_buf.numpy()[k])

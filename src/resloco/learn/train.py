@@ -37,7 +37,10 @@ class PPOConfig:
     entropy_coef: float = 0.0
     max_grad_norm: float = 0.5
     desired_kl: float = 0.01
-    init_std: float = 0.5
+    init_std: float = 0.2
+    """Initial action noise (actions are in [−1, 1])."""
+    last_layer_scale: float = 0.01
+    """The actor's output layer is initialised at this fraction of the default (see _small_last_layer)."""
 
     def rsl_rl(self) -> dict:
         model = {"class_name": "MLPModel", "hidden_dims": list(self.hidden_dims), "activation": self.activation,
@@ -190,6 +193,8 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
     if resume:
         runner.load(ckpt)
         start = runner.current_learning_iteration + 1
+    else:
+        _small_last_layer(runner.alg.actor, cfg.ppo.last_layer_scale)
     curve_path = os.path.join(out, "curve.csv")
     rows = _read_curve(curve_path) if resume else []
     rows = [r for r in rows if int(r["iteration"]) < start]
@@ -242,6 +247,16 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
         if writer is not None:
             writer.close()
     return {"iterations": cfg.iterations, "wall_s": time.time() - t0, "curve": curve_path, "checkpoint": ckpt}
+
+
+def _small_last_layer(actor, scale: float) -> None:
+    """Shrink the actor's output layer so the initial residuals are ~0: a residual policy should start
+    as the nominal controller. With the default initialisation the random mean residuals alone made the
+    robot fall within ~2 s even on the easiest curriculum level."""
+    last = [m for m in actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():
+        last.weight.mul_(scale)
+        last.bias.zero_()
 
 
 def _iteration(runner, env, num_steps: int) -> dict:

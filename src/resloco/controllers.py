@@ -1,4 +1,7 @@
-"""Controllers by name (DESIGN §4): the nominal controller composed with residual modules."""
+"""Controllers by name (DESIGN §4): the nominal controller composed with residual modules.
+
+This sits above ``control`` and ``residual`` and below ``learn`` and ``experiments``, which both build
+controllers by name."""
 
 from __future__ import annotations
 
@@ -9,8 +12,11 @@ CONTROLLERS = ("vanilla-mpc", "res-dyn", "res-all")
 """Available now; the ablation variants arrive later."""
 DEFAULT_POLICY = "checkpoints/res_footstep/checkpoint.pt"
 """π_RF used by res-all unless another checkpoint is given."""
-RD_KINDS = ("analytic",)
-"""Residual-dynamics implementations (``learned`` arrives with π_RD)."""
+DEFAULT_RD = "checkpoints/res_dynamics/checkpoint.pt"
+"""π_RD used by ``rd="learned"`` unless another checkpoint is given."""
+RD_KINDS = ("analytic", "learned")
+"""Residual-dynamics implementations: the filtered analytic residual (privileged: needs the true state
+change and the applied forces) or π_RD (proprioception only)."""
 
 
 def check_controller(name: str) -> str:
@@ -27,7 +33,8 @@ def check_rd(kind: str, source: str = "commanded") -> None:
 
 
 def make_controller(name: str, num_envs: int, cfg: ControllerConfig = ControllerConfig(), rd: str = "analytic",
-                    rd_source: str = "commanded", rd_cutoff: float = 10.0, policy: str | None = None) -> Controller:
+                    rd_source: str = "commanded", rd_cutoff: float = 10.0, policy: str | None = None,
+                    rd_checkpoint: str | None = None) -> Controller:
     """The named controller. res-all carries its π_RF as ``ctl.footstep_policy`` (the episode runner
     feeds it at 100 Hz); the others have ``footstep_policy = None``."""
     check_controller(name)
@@ -39,5 +46,10 @@ def make_controller(name: str, num_envs: int, cfg: ControllerConfig = Controller
 
         ctl.footstep_policy = PolicyFootstepResidual(policy or DEFAULT_POLICY, num_envs)
     if name in ("res-dyn", "res-all"):
-        ctl.rd = AnalyticResidual(num_envs, ctl.mass, ctl.inertia_b, dt=cfg.dt, fc=rd_cutoff, source=rd_source)
+        if rd == "learned":
+            from resloco.residual.learned import LearnedResidual
+
+            ctl.rd = LearnedResidual(rd_checkpoint or DEFAULT_RD, num_envs, ctl, decimation=cfg.decimation)
+        else:
+            ctl.rd = AnalyticResidual(num_envs, ctl.mass, ctl.inertia_b, dt=cfg.dt, fc=rd_cutoff, source=rd_source)
     return ctl
