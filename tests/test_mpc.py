@@ -131,3 +131,46 @@ def test_bad_config_rejected():
         MPCConfig(solver="cvxopt")
     with pytest.raises(ValueError, match="mu"):
         MPCConfig(mu=0.0)
+
+
+def test_shifted_warm_start_gives_the_cold_solution_in_fewer_iterations():
+    """Closed-loop trot with a pushed trunk and a tight friction belief (μ = 0.15, so the pyramid binds):
+    the MPC warm-started from the previous multipliers (shifted one stage) returns the same forces as a
+    cold start, and daqp needs fewer active-set iterations."""
+    from dataclasses import replace
+
+    import daqp
+
+    from resloco.control.controller import Controller, ControllerConfig
+    from resloco.control.state import RobotState
+    from resloco.sim.batch import BatchSim
+    from resloco.sim.world import Push, WorldConfig
+
+    iters = {True: [], False: []}
+    forces = {}
+    orig = daqp.solve
+    for warm in (True, False):
+        def counting(*a, _w=warm, **k):
+            r = orig(*a, **k)
+            iters[_w].append(r[3]["iterations"])
+            return r
+
+        daqp.solve = counting
+        try:
+            cfg = ControllerConfig()
+            cfg = replace(cfg, mpc=replace(cfg.mpc, warm_start=warm, mu=0.15))
+            sim = BatchSim([WorldConfig(pushes=(Push(0.6, (0.0, 40.0, 0.0), 0.4),))])
+            sim.reset()
+            ctl = Controller(1, cfg)
+            ctl.reset(RobotState.from_mujoco(sim.qpos, sim.qvel, sim.leg_bias))
+            us = []
+            for k in range(1200):
+                tau = ctl.step(RobotState.from_mujoco(sim.qpos, sim.qvel, sim.leg_bias), np.array([[0.5, 0.0, 0.3]]))
+                sim.step(tau)
+                if k % 10 == 0:
+                    us.append(ctl.u_w.copy())
+            forces[warm] = np.array(us)
+        finally:
+            daqp.solve = orig
+    np.testing.assert_allclose(forces[True], forces[False], atol=1e-4)
+    assert np.mean(iters[True]) < 0.7 * np.mean(iters[False])

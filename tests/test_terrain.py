@@ -61,6 +61,7 @@ def test_height_at_matches_mujoco_ray(kind):
         dist = mujoco.mj_ray(m, d, np.array([x, y, 5.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, geomid)
         assert geomid[0] == 0
         assert 5.0 - dist == pytest.approx(float(cfg.height_at(x, y)), abs=1e-5)  # exact up to float32
+        assert cfg.height_at_point(float(x), float(y)) == pytest.approx(float(cfg.height_at(x, y)), abs=1e-12)
 
 
 @pytest.mark.parametrize("kind", ["rough", "stepped"])

@@ -126,7 +126,7 @@ class ConvexMPC:
         self.last_u = np.zeros((num_envs, 4, 3))
         self.last_u[..., 2] = mass * 9.81 / 4
         # multipliers of the last solution on the full (stage, leg, [3 bounds, 4 pyramid rows]) grid
-        self._lam = np.zeros((num_envs, H, 4, 7))
+        self._lam = np.zeros((num_envs, H * 4, 7))
         self._cons_cache: dict = {}
         self._pattern_cache: OrderedDict = OrderedDict()
         self.stats = MPCStats()
@@ -161,7 +161,11 @@ class ConvexMPC:
         u_nom = np.zeros((nf, 3))
         u_nom[:, 2] = self.mass * 9.81 / counts
         f_nom = -2.0 * self.cfg.w_u * u_nom.ravel()
-        pat = (nf, first, ls[first], gather, 12 * J3 + L3, f_nom, self._constraints(nf), js, ls)
+        # multiplier slots (stage·4 + leg) of the stance triples, and where each reads its warm start:
+        # stage j now is stage j + 1 of the previous call; the new last stage repeats the old last one
+        slot = js * 4 + ls
+        warm_src = np.minimum(js + 1, H - 1) * 4 + ls
+        pat = (nf, first, ls[first], gather, 12 * J3 + L3, f_nom, self._constraints(nf), slot, warm_src)
         cache[key] = pat
         if len(cache) > self.PATTERN_CACHE:  # phase residuals make many patterns: keep the recent ones
             cache.popitem(last=False)
@@ -249,17 +253,16 @@ class ConvexMPC:
                 out[n] = 0.0
                 self._lam[n] = 0.0
                 continue
-            nf, first_rows, first_legs, gather, fidx, f_nom, cons, js, ls = pat
+            nf, first_rows, first_legs, gather, fidx, f_nom, cons, slot, warm_src = pat
             Hqp = HF[n].ravel()[gather]
             Hqp.flat[:: 3 * nf + 1] += 2.0 * cfg.w_u
             fqp = f_full[n, fidx] + f_nom
             A, lb, ub, lA, uA = cons
             warm = None
             if cfg.warm_start:
-                # stage j now is stage j + 1 of the last call; the new last stage repeats the old last
-                lam = self._lam[n]
-                shifted = lam[np.minimum(js + 1, H - 1), ls]  # (nf, 7)
-                warm = np.concatenate([shifted[:, :3].ravel(), shifted[:, 3:].ravel()])
+                shifted = self._lam[n, warm_src]  # (nf, 7): [3 bounds, 4 pyramid rows]
+                if shifted.any():
+                    warm = np.concatenate([shifted[:, :3].ravel(), shifted[:, 3:].ravel()])
             t2 = time.perf_counter()
             u, ok, lam_new = qp.solve(cfg.solver, Hqp, fqp, A, lb, ub, lA, uA, warm)
             t3 = time.perf_counter()
@@ -269,10 +272,11 @@ class ConvexMPC:
                 self._lam[n] = 0.0
                 continue  # keep last good forces
             if cfg.warm_start:
-                self._lam[n] = 0.0
+                lam = self._lam[n]
+                lam[:] = 0.0
                 if lam_new is not None:
-                    self._lam[n, js, ls, :3] = lam_new[: 3 * nf].reshape(nf, 3)
-                    self._lam[n, js, ls, 3:] = lam_new[3 * nf:].reshape(nf, 4)
+                    lam[slot, :3] = lam_new[: 3 * nf].reshape(nf, 3)
+                    lam[slot, 3:] = lam_new[3 * nf:].reshape(nf, 4)
             u0 = np.zeros((4, 3))
             u0[first_legs] = u.reshape(nf, 3)[first_rows]
             out[n] = u0

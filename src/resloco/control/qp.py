@@ -26,7 +26,7 @@ def solve_daqp(H, f, A, lb, ub, lA, uA, warm=None):
     bu = np.concatenate([ub, uA])
     bl = np.concatenate([lb, lA])
     sense = np.zeros(bu.shape[0], dtype=np.int32)
-    if warm is not None and warm.shape == bu.shape and np.any(warm):
+    if warm is not None and warm.shape == bu.shape:
         x, _, flag, info = daqp.solve(H, f, A, bu, bl, sense, dual_start=warm)
     else:
         x, _, flag, info = daqp.solve(H, f, A, bu, bl, sense)

@@ -98,13 +98,24 @@ def nominal_derivative(
     """
     R = _rotation_from_rpy(x[:, 3:6])
     r = feet_w - x[:, None, 0:3]
-    torque_w = np.cross(r, u_w).sum(axis=1)
+    torque_w = cross(r, u_w).sum(axis=1)
     xd = np.empty_like(x)
     xd[:, 0:3] = x[:, 6:9]
-    xd[:, 3:6] = np.einsum("nij,nj->ni", euler_rate_map(x[:, 3:6]), x[:, 9:12])
+    xd[:, 3:6] = np.matmul(euler_rate_map(x[:, 3:6]), x[:, 9:12, None])[..., 0]
     xd[:, 6:9] = u_w.sum(axis=1) / mass + GRAVITY_W
-    xd[:, 9:12] = np.linalg.solve(inertia_b, np.einsum("nji,nj->ni", R, torque_w).T).T
+    xd[:, 9:12] = rotate_t(R, torque_w) @ _inverse(inertia_b).T
     return xd
+
+
+_INV_CACHE: dict = {}
+
+
+def _inverse(inertia_b: np.ndarray) -> np.ndarray:
+    key = inertia_b.tobytes()
+    inv = _INV_CACHE.get(key)
+    if inv is None:
+        inv = _INV_CACHE[key] = np.linalg.inv(inertia_b)
+    return inv
 
 
 def _rotation_from_rpy(rpy: np.ndarray) -> np.ndarray:

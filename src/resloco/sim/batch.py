@@ -25,7 +25,8 @@ class BatchSim:
         self.qpos = np.zeros((self.num_envs, 19))
         self.qvel = np.zeros((self.num_envs, 18))
         self.leg_bias = np.zeros((self.num_envs, 12))
-        self.imu = np.zeros((self.num_envs, 13))
+        self._imu = np.zeros((self.num_envs, 13))
+        self._imu_stale = True
         self.tau = np.zeros((self.num_envs, 12))
 
     def reset(self, idx=None, rpy=None, dz=None) -> None:
@@ -41,24 +42,34 @@ class BatchSim:
         self.qpos[i] = d.qpos
         self.qvel[i] = d.qvel
         self.leg_bias[i] = d.qfrc_bias[6:]
-        self.imu[i] = d.sensordata
+        self._imu_stale = True
 
     def step(self, tau: np.ndarray, active: np.ndarray | None = None) -> None:
         """One physics step of every (active) world with joint torques tau (N, 12)."""
         self.tau[:] = tau
+        t, qpos, qvel, bias, step = self.t, self.qpos, self.qvel, self.leg_bias, mujoco.mj_step
         for i, w in enumerate(self.worlds):
             if active is not None and not active[i]:
                 continue
             d = w.data
-            if w.has_events:
-                w.apply_events(self.t[i])
+            if t[i] >= w.next_event:
+                w.apply_events(t[i])
             d.ctrl[:] = tau[i]
-            mujoco.mj_step(w.model, d)
-            self.t[i] += self.dt
-            self.qpos[i] = d.qpos
-            self.qvel[i] = d.qvel
-            self.leg_bias[i] = d.qfrc_bias[6:]
-            self.imu[i] = d.sensordata
+            step(w.model, d)
+            t[i] += self.dt
+            qpos[i] = d.qpos
+            qvel[i] = d.qvel
+            bias[i] = d.qfrc_bias[6:]
+        self._imu_stale = True
+
+    @property
+    def imu(self) -> np.ndarray:
+        """(N, 13) sensor readings after the latest step (read on demand: ground-truth runs never need them)."""
+        if self._imu_stale:
+            for i, w in enumerate(self.worlds):
+                self._imu[i] = w.data.sensordata
+            self._imu_stale = False
+        return self._imu
 
     def bad_contact(self) -> tuple[np.ndarray, np.ndarray]:
         """(body, shin) ground contacts per world, each (N,) bool; see World.bad_contact."""
@@ -69,8 +80,7 @@ class BatchSim:
         """The fall test, (fallen, shin contact), each (N,) bool. Fallen: a trunk, hip or thigh geom on
         the ground, |roll| or |pitch| > 1 rad, or the trunk origin (p_w (N, 3)) lower than half the
         nominal height above the terrain under it; rpy (N, 3)."""
-        ground = np.array([0.0 if w.cfg.terrain.is_flat else
-                           w.cfg.terrain.height_at(np.array([p[0]]), np.array([p[1]]))[0]
+        ground = np.array([w.cfg.terrain.height_at_point(float(p[0]), float(p[1]))
                            for w, p in zip(self.worlds, p_w)])
         low = p_w[:, 2] - ground < 0.5 * go1.NOMINAL_HEIGHT
         tilt = (np.abs(rpy[:, 0]) > 1.0) | (np.abs(rpy[:, 1]) > 1.0)

@@ -202,6 +202,20 @@ class TerrainConfig:
         upper = h00 + (h10 - h00) * fv + (h11 - h10) * fu  # triangle (r,c), (r+1,c), (r+1,c+1): fu < fv
         return np.where(fu >= fv, lower, upper)
 
+    def height_at_point(self, x: float, y: float) -> float:
+        """:meth:`height_at` for one point, in plain Python (the per-tick fall test calls it per world)."""
+        if self.is_flat:
+            return 0.0
+        n, h, g = self.n, self.spacing, self.grid
+        u = min(max((x + self.size) / h, 0.0), n - 1.0)
+        v = min(max((y + self.size) / h, 0.0), n - 1.0)
+        j, i = min(int(u), n - 2), min(int(v), n - 2)
+        fu, fv = u - j, v - i
+        h00, h01, h10, h11 = float(g[i, j]), float(g[i, j + 1]), float(g[i + 1, j]), float(g[i + 1, j + 1])
+        if fu >= fv:
+            return h00 + (h01 - h00) * fu + (h11 - h01) * fv
+        return h00 + (h10 - h00) * fv + (h11 - h10) * fu
+
     def height_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Ground height (world z, m) at world points; x, y broadcastable arrays. Points outside the
         terrain get the nearest border value (MuJoCo has no ground there)."""

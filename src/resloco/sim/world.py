@@ -126,11 +126,13 @@ class World:
         self.payload_mass = cfg.payload_mass
         self.payload_attached = False
         self.pushes: tuple[Push, ...] = tuple(cfg.pushes)
+        self.next_event = self._next_event_after(-1.0)
 
     def set_pushes(self, pushes) -> None:
         """Replace the pushes (times relative to the next :meth:`reset`); no recompilation."""
         self.pushes = tuple(pushes)
         self.data.xfrc_applied[self.trunk_id, :3] = 0.0
+        self.next_event = self._next_event_after(-1.0)
 
     def randomize(self, friction: float, payload_mass: float, com_offset=(0.0, 0.0, 0.0)) -> None:
         """Change friction, payload mass and trunk CoM offset in place (no recompilation); takes effect
@@ -161,6 +163,7 @@ class World:
         d.qvel[:] = 0.0
         if self.cfg.payload_at <= 0.0:
             self.set_payload(True)
+        self.next_event = self._next_event_after(-1.0)
         mujoco.mj_forward(m, d)
 
     def set_payload(self, on: bool) -> None:
@@ -176,13 +179,17 @@ class World:
         m.body_inertia[self.trunk_id] = self._trunk_inertia0 * scale
         self.payload_attached = on
 
-    @property
-    def has_events(self) -> bool:
-        """Whether :meth:`apply_events` can change anything (a pending payload, or pushes)."""
-        return bool(self.pushes) or (not self.payload_attached and self.payload_mass != 0)
+    def _next_event_after(self, t: float) -> float:
+        """The first time > t at which a payload attaches or a push starts or ends (inf if none)."""
+        times = [p.time for p in self.pushes if p.time > t] + [p.time + p.duration for p in self.pushes
+                                                               if p.time + p.duration > t]
+        if not self.payload_attached and self.payload_mass != 0 and self.cfg.payload_at > t:
+            times.append(self.cfg.payload_at)
+        return min(times, default=float("inf"))
 
     def apply_events(self, t: float) -> None:
-        """Payload attachment and push forces at simulated time t (call before each step)."""
+        """Payload attachment and push forces at simulated time t. Call before a step whenever
+        ``t >= self.next_event``: between events nothing changes, so the batch skips the call."""
         if not self.payload_attached and self.payload_mass != 0 and t >= self.cfg.payload_at:
             self.set_payload(True)
         f = np.zeros(3)
@@ -190,6 +197,7 @@ class World:
             if p.time <= t < p.time + p.duration:
                 f += p.force
         self.data.xfrc_applied[self.trunk_id, :3] = f
+        self.next_event = self._next_event_after(t)
 
     def bad_contact(self) -> tuple[bool, bool]:
         """(body, shin): whether a trunk / hip / thigh geom, and whether a calf (shin) geom, touches the
