@@ -54,9 +54,11 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="runs/run")
     r.add_argument("--video", action="store_true")
 
-    d = sub.add_parser("demo", help="the nominal controller on flat, rough and stepped ground")
+    d = sub.add_parser("demo", help="vanilla-mpc vs res-dyn vs res-all on the payload + push scenario")
     d.add_argument("--out", default="runs/demo")
-    d.add_argument("--duration", type=float, default=6.0)
+    d.add_argument("--policy", default=None, help="π_RF checkpoint for res-all (default: the shipped one)")
+    d.add_argument("--course", action="store_true", help="instead: the nominal controller on flat, rough, stepped")
+    d.add_argument("--duration", type=float, default=6.0, help="--course: seconds per terrain")
     d.add_argument("--no-video", action="store_true")
 
     x = sub.add_parser("experiment", help="named, seeded experiments: nominal | robustness | sweep")
@@ -162,9 +164,12 @@ def cmd_run(a) -> int:
 
 
 def cmd_demo(a) -> int:
-    from resloco.experiments.demo import demo
+    from resloco.experiments.demo import course, demo
 
-    demo(a.out, duration=a.duration, video=not a.no_video)
+    if a.course:
+        course(a.out if a.out != "runs/demo" else "runs/demo_course", duration=a.duration, video=not a.no_video)
+    else:
+        demo(a.out, video=not a.no_video, policy=a.policy)
     return 0
 
 

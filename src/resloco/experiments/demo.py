@@ -1,6 +1,9 @@
-"""`resloco demo`: the nominal controller (vanilla-mpc) walking at 0.5 m/s over flat, rough (h_env 5 cm)
-and stepped (5 cm blocks) ground, simulated as one batch. Prints a summary table; writes plots per
-terrain and a video of the rough-terrain run."""
+"""`resloco demo`: the paper's robustness scenario (Table II, Fig. 3-4) with vanilla-mpc, res-dyn and res-all
+(the shipped π_RF): a 6 kg payload on the head, then four pushes. Prints the Table II-style comparison
+beside the paper's, writes fig3.png / fig4.png and a side-by-side video.
+
+``resloco demo --course``: the nominal controller walking at 0.5 m/s over flat, rough (h_env 5 cm) and
+stepped (5 cm blocks) ground, simulated as one batch, with plots per terrain and a video."""
 
 from __future__ import annotations
 
@@ -14,7 +17,37 @@ from resloco.sim.world import WorldConfig
 COURSES = (("flat", 0.0), ("rough", 0.05), ("stepped", 0.05))
 
 
-def demo(out: str = "runs/demo", duration: float = 6.0, video: bool = True, seed: int = 0) -> list[dict]:
+def demo(out: str = "runs/demo", video: bool = True, policy: str | None = None) -> dict:
+    """The three controllers on the robustness scenario."""
+    import numpy as np
+
+    from resloco.controllers import DEFAULT_POLICY
+    from resloco.experiments.robustness import RobustnessScenario, robustness_experiment
+
+    names = ("vanilla-mpc", "res-dyn", "res-all")
+    if not os.path.exists(policy or DEFAULT_POLICY):
+        print(f"no π_RF checkpoint at {policy or DEFAULT_POLICY}: res-all is left out (train one with `resloco train`)")
+        names = names[:2]
+    sc = RobustnessScenario()
+    print(f"simulating {', '.join(names)} on the robustness scenario ({sc.duration:g} s each) ...")
+    rows = robustness_experiment(out, controllers=names, scenario=sc, policy=policy)
+    for name, r in rows.items():
+        s = r["summary"]
+        print(f"{name:<12} " + ("survived" if s["success"] else f"fell at {s['fall_time']:.2f} s"))
+    if video:
+        from resloco.experiments.video import render_side_by_side
+
+        runs = {}
+        for name in names:
+            tr = np.load(os.path.join(out, f"trace_{name}.npz"))
+            runs[name] = (tr["qpos"], tr["t"])
+        path = render_side_by_side(sc.world(), runs, os.path.join(out, "side_by_side.mp4"), t_end=sc.duration)
+        print(f"video (left to right: {', '.join(names)}): {path}")
+    print(f"table {out}/table2.md, figures {out}/fig3.png {out}/fig4.png")
+    return rows
+
+
+def course(out: str = "runs/demo_course", duration: float = 6.0, video: bool = True, seed: int = 0) -> list[dict]:
     eps = [EpisodeConfig(world=WorldConfig(terrain=TerrainConfig(kind=k, height=h, seed=seed)),
                          cmd=(0.5, 0.0, 0.0), duration=duration, seed=seed) for k, h in COURSES]
     print(f"simulating vanilla-mpc on {', '.join(k for k, _ in COURSES)} for {duration:.0f} s each ...")

@@ -119,7 +119,7 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
     shin_time = np.full(N, np.nan)
     left_time = np.full(N, np.nan)
     keys = ("t", "p", "rpy", "v_h", "omega", "cmd", "stance", "phase", "foothold", "heuristic", "u", "tau",
-            "f_res", "v_est", "qpos", "feet")
+            "f_res", "v_est", "qpos", "feet", "dphi", "dp_res")
     tr: dict[str, list] = {k: [] for k in keys}
     terrains = [e.world.terrain for e in episodes]
     wall0 = time.perf_counter()
@@ -163,7 +163,7 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
                                  ("phase", ctl.gait.phase), ("foothold", ctl.foothold_w),
                                  ("heuristic", ctl.heuristic_w), ("u", ctl.u_w), ("tau", tau),
                                  ("f_res", ctl.f_res), ("v_est", st.v_w), ("qpos", sim.qpos),
-                                 ("feet", ctl.feet_w)):
+                                 ("feet", ctl.feet_w), ("dphi", ctl.dphi_res), ("dp_res", ctl.dp_res_h)):
                     tr[key].append(np.array(val, copy=True))
             if not alive.any():
                 break

@@ -64,13 +64,22 @@ def phase_table(tr: dict, summary: dict, sc: RobustnessScenario) -> dict[str, st
     return out
 
 
-def robustness_experiment(out: str = "runs/robustness", controllers=("vanilla-mpc", "res-dyn"),
-                          scenario: RobustnessScenario = RobustnessScenario()) -> dict:
+def default_controllers() -> tuple[str, ...]:
+    """vanilla-mpc and res-dyn, plus res-all when the shipped π_RF checkpoint is present."""
+    from resloco.controllers import DEFAULT_POLICY
+
+    return ("vanilla-mpc", "res-dyn") + (("res-all",) if os.path.exists(DEFAULT_POLICY) else ())
+
+
+def robustness_experiment(out: str = "runs/robustness", controllers=None,
+                          scenario: RobustnessScenario = RobustnessScenario(), policy: str | None = None,
+                          progress: bool = True) -> dict:
+    controllers = default_controllers() if controllers is None else tuple(controllers)
     os.makedirs(out, exist_ok=True)
     ep = EpisodeConfig(world=scenario.world(), cmd=(0.0, 0.0, 0.0), duration=scenario.duration)
     rows, traces = {}, {}
     for name in controllers:
-        res = run_episodes([ep], controller=name, progress=True)[0]
+        res = run_episodes([ep], controller=name, progress=progress, policy=policy)[0]
         tr, s = res["trace"], res["summary"]
         rows[name] = {"phases": phase_table(tr, s, scenario), "summary": s,
                       "pitch_rms_B": _rms(tr, "rpy", 1, *scenario.phases()["B"]),
@@ -83,8 +92,69 @@ def robustness_experiment(out: str = "runs/robustness", controllers=("vanilla-mp
     with open(os.path.join(out, "table2.md"), "w") as f:
         f.write(md)
     plot_fig3(traces, scenario, os.path.join(out, "fig3.png"))
+    plot_fig4(traces, scenario, os.path.join(out, "fig4.png"))
     print(md)
     return rows
+
+
+def plot_fig4(traces: dict, sc: RobustnessScenario, path: str, window: tuple[float, float] = (-0.6, 1.6)) -> str:
+    """Paper Fig. 4: around the first push, the gait diagram (stance bars per leg), the phase residual and
+    the foothold residual of each controller, and the footholds top-down in the yaw-aligned frame."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from resloco.robots import go1
+
+    names = [n for n in traces if n != "vanilla-mpc"] or list(traces)
+    t0 = sc.t_pushes[0]
+    a, b = t0 + window[0], t0 + window[1]
+    fig, axs = plt.subplots(3, len(names) + 1, figsize=(4.2 * (len(names) + 1), 7.5), squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for col, name in enumerate(names):
+        tr = traces[name]
+        sel = (tr["t"] >= a) & (tr["t"] < b)
+        t = tr["t"][sel]
+        ax = axs[0, col]
+        for leg in range(4):  # stance bars
+            st = tr["stance"][sel, leg].astype(bool)
+            edges = np.flatnonzero(np.diff(np.r_[0, st.astype(int), 0]))
+            for s0, s1 in zip(edges[::2], edges[1::2]):
+                ax.broken_barh([(t[s0], t[s1 - 1] - t[s0])], (3 - leg - 0.4, 0.8), color=colors[leg])
+        ax.axvspan(t0, t0 + sc.push_duration, color="tab:red", alpha=0.25)
+        ax.set_yticks(range(4), list(reversed(go1.LEG_ORDER)))
+        ax.set_title(f"{name}: gait around the first push")
+        axs[1, col].plot(t, tr["dphi"][sel] if "dphi" in tr else np.zeros((t.size, 4)), lw=1)
+        axs[1, col].set_ylabel("phase residual δΦ per tick")
+        dp = tr["dp_res"][sel] if "dp_res" in tr else np.zeros((t.size, 4, 3))
+        axs[2, col].plot(t, np.linalg.norm(dp[..., :2], axis=-1), lw=1)
+        axs[2, col].set_ylabel("|δp_xy| (m)")
+        axs[2, col].set_xlabel("t (s)")
+        for r in (1, 2):
+            axs[r, col].axvspan(t0, t0 + sc.push_duration, color="tab:red", alpha=0.25)
+    ax = axs[0, -1]
+    for k, name in enumerate(names):
+        tr = traces[name]
+        sel = np.flatnonzero((tr["t"] >= a) & (tr["t"] < b))
+        if sel.size == 0:
+            continue
+        land = sel[1:][np.diff(tr["stance"][sel].astype(int), axis=0).max(axis=1) > 0] if sel.size > 1 else sel
+        base = tr["p"][sel[0], :2]
+        for leg in range(4):
+            rows = land[tr["stance"][land, leg].astype(bool)] if land.size else land
+            pts = tr["foothold"][rows, leg, :2] - base
+            ax.plot(pts[:, 0], pts[:, 1], "o" if k == 0 else "x", color=colors[leg], ms=5,
+                    label=f"{name} {go1.LEG_ORDER[leg]}" if leg == 0 else None)
+    ax.set_aspect("equal")
+    ax.set_title("footholds (m), relative to the trunk at the window start")
+    ax.legend(fontsize=7)
+    axs[1, -1].axis("off")
+    axs[2, -1].axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def _rms(tr, key, i, a, b):

@@ -95,7 +95,7 @@ def build_model(cfg: WorldConfig) -> mujoco.MjModel:
     payload.iquat = [1, 0, 0, 0]
     payload.inertia = [1e-9, 1e-9, 1e-9]
     payload.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.04, 0.04, 0.03], contype=0, conaffinity=0,
-                     density=0, rgba=[0.9, 0.5, 0.1, 1.0 if cfg.payload_mass > 0 else 0.0], group=2)
+                     density=0, rgba=[0.9, 0.5, 0.1, 1.0 if cfg.payload_mass > 0 else 0.0], group=1)
     cfg.terrain.add_to(spec, cfg.friction)
     return spec.compile()
 
