@@ -43,3 +43,18 @@ def test_batch_worlds_are_independent():
     two = run_episodes([EpisodeConfig(duration=1.0), EpisodeConfig(duration=1.0, cmd=(0.0, 0.3, 0.0))])
     np.testing.assert_allclose(two[0]["trace"]["p"], one["p"], atol=1e-9)
     assert not np.allclose(two[1]["trace"]["p"], one["p"])
+
+
+def test_faster_trot_holds_one_and_a_half_metres_per_second():
+    """With a 0.2 / 0.2 s trot the nominal controller reaches and holds 1.5 m/s (the paper's 0.3 s stance
+    would sweep the feet past the knee limit at this speed)."""
+    from dataclasses import replace
+
+    c0 = ControllerConfig()
+    fast = replace(c0, gait=replace(c0.gait, t_stance=0.2, t_swing=0.2))
+    ep = EpisodeConfig(cmd=(1.5, 0.0, 0.0), duration=4.0, cmd_ramp=1.0)
+    res = run_episodes([ep], ctrl_cfg=fast)[0]
+    s, tr = res["summary"], res["trace"]
+    assert s["success"]
+    late = tr["t"] > 2.5
+    assert abs(tr["v_h"][late, 0].mean() - 1.5) < 0.15

@@ -51,6 +51,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--duration", default="10")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--estimator", default="ground-truth", help="ground-truth | kf")
+    r.add_argument("--t-stance", default="0.3", help="trot stance time (s); the paper's gait is 0.3 / 0.3")
+    r.add_argument("--t-swing", default="0.3", help="trot swing time (s)")
     r.add_argument("--out", default="runs/run")
     r.add_argument("--video", action="store_true")
 
@@ -156,7 +158,15 @@ def cmd_run(a) -> int:
     world = _world_from_args(a)
     ep = EpisodeConfig(world=world, cmd=_floats(a.cmd, 3, "--cmd"), duration=_positive(a.duration, "--duration"),
                        seed=a.seed)
+    from dataclasses import replace
+
+    from resloco.control.controller import ControllerConfig
+
+    c0 = ControllerConfig()
+    ctrl = replace(c0, gait=replace(c0.gait, t_stance=_positive(a.t_stance, "--t-stance"),
+                                    t_swing=_positive(a.t_swing, "--t-swing")))
     res = run_episodes([ep], controller=a.controller, estimator=a.estimator, progress=sys.stderr.isatty(),
+                       ctrl_cfg=ctrl,
                        rd=a.rd, rd_source=a.rd_source, policy=a.policy, rd_checkpoint=a.rd_checkpoint)[0]
     write_run(res, ep, a.out, video=a.video, argv=sys.argv[1:])
     print(json.dumps(res["summary"], indent=1))

@@ -44,6 +44,9 @@ class EpisodeConfig:
     seed: int = 0
     init_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
     init_dz: float = 0.0
+    cmd_ramp: float = 0.5
+    """Seconds over which the command ramps in from zero after the settling time (a joystick, not a
+    step); the acceleration is |cmd| / cmd_ramp."""
 
 
 def check_estimator(name: str) -> str:
@@ -112,6 +115,7 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
     ctl.reset(est.state() if estimator == "ground-truth" else est.truth())
     cmd_full = np.array([e.cmd for e in episodes], dtype=float)
     dur = np.array([e.duration for e in episodes])
+    ramp = np.array([max(e.cmd_ramp, 1e-6) for e in episodes])
     n_ticks = int(round(dur.max() / sim.dt))
     settle = ctrl_cfg.gait.settle_time
     alive = np.ones(N, dtype=bool)
@@ -130,7 +134,7 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
         it = tqdm(it, desc="simulating", unit="ms", mininterval=1.0)
     for k in it:
         t = k * sim.dt
-        cmd = cmd_full * min(1.0, max(0.0, t - settle) / 0.5)
+        cmd = cmd_full * np.clip((t - settle) / ramp, 0.0, 1.0)[:, None]
         st = est.state()
         if measured:
             ctl.rd.measured_forces = sim.foot_contact_forces()

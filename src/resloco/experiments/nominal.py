@@ -16,6 +16,10 @@ from resloco.experiments.report import write_json
 from resloco.sim.terrain import TerrainConfig
 from resloco.sim.world import WorldConfig
 
+FAST_TROT = (0.2, 0.2)
+"""Stance / swing times (s) of the faster trot used beside the paper's 0.3 / 0.3 for 1.5 m/s: at 1.5 m/s a
+0.3 s stance sweeps each foot ~0.5 m under the hip, past the Go1 knee's −0.89 rad limit at lift-off."""
+FAST_COMMANDS = ((1.5, 0, 0), (1.0, 0, 0))
 COMMANDS = ((0.5, 0, 0), (0, 0, 0), (1.0, 0, 0), (1.5, 0, 0), (-0.5, 0, 0), (-1.0, 0, 0), (0, 0.5, 0),
             (0, -0.5, 0), (0, 0, 1.0), (0, 0, -1.0), (0.5, 0, 0.5))
 
@@ -31,6 +35,15 @@ def nominal_experiment(out: str = "runs/nominal", duration: float = 10.0, seeds:
     report: dict = {}
     eps = [EpisodeConfig(cmd=c, duration=duration) for c in COMMANDS]
     report["commands"] = [dict(cmd=list(c), **r["summary"]) for c, r in zip(COMMANDS, run_episodes(eps, progress=True))]
+    from dataclasses import replace
+
+    from resloco.control.controller import ControllerConfig
+
+    c0 = ControllerConfig()
+    fast = replace(c0, gait=replace(c0.gait, t_stance=FAST_TROT[0], t_swing=FAST_TROT[1]))
+    eps = [EpisodeConfig(cmd=c, duration=duration) for c in FAST_COMMANDS]
+    report["fast_trot"] = [dict(cmd=list(c), **r["summary"])
+                           for c, r in zip(FAST_COMMANDS, run_episodes(eps, ctrl_cfg=fast, progress=True))]
     for kind in ("rough", "stepped"):
         rs = _terrain_batch(kind, 0.05, seeds, duration)
         report[kind] = {"success_rate": float(np.mean([r["success"] for r in rs])),
@@ -59,6 +72,11 @@ def _markdown(r: dict, seeds: int) -> str:
         me = ", ".join(_f(v, 2) for v in c.get("mean_vel_error") or [])
         lines.append(f"| {', '.join(f'{v:g}' for v in c['cmd'])} | {c['success']} | {_f(c['rms_vel_error'])} | "
                      f"{_f(c.get('rms_vel_error_cycle'))} | {me} | {_f(c['rms_roll'])} |")
+    for c in r.get("fast_trot", []):
+        me = ", ".join(_f(v, 2) for v in c.get("mean_vel_error") or [])
+        lines.append(f"| {', '.join(f'{v:g}' for v in c['cmd'])} (trot {FAST_TROT[0]:g} / {FAST_TROT[1]:g} s) | "
+                     f"{c['success']} | {_f(c['rms_vel_error'])} | {_f(c.get('rms_vel_error_cycle'))} | {me} | "
+                     f"{_f(c['rms_roll'])} |")
     lines += ["", "| scenario | result |", "| --- | --- |"]
     for kind in ("rough", "stepped"):
         ev = [x["rms_vel_error"] for x in r[kind]["runs"] if x["rms_vel_error"] is not None]
