@@ -54,8 +54,8 @@ def test_time_out_is_not_a_failure_and_failure_is_not_a_time_out():
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_smoke_training_checkpoint_and_resume(tmp_path, workers):
-    cfg = TrainConfig(env=EnvConfig(num_envs=4, seed=1, ranges=FLAT), ppo=PPOConfig(num_steps_per_env=8),
-                      iterations=2, workers=workers, save_every=1)
+    cfg = TrainConfig(env=EnvConfig(num_envs=4, seed=1, ranges=FLAT),
+                      ppo=PPOConfig(num_steps_per_env=8, critic_warmup=0), iterations=2, workers=workers, save_every=1)
     out = str(tmp_path / "run")
     train(cfg, out, progress=False)
     ck = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)
@@ -102,6 +102,23 @@ def test_resume_continues_the_curriculum_level(tmp_path):
     with open(os.path.join(out, "curve.csv")) as f:
         levels = [float(r["level"]) for r in csv.DictReader(f)]
     assert levels == pytest.approx([0.4, 0.5, 0.6])
+
+
+def test_critic_warmup_keeps_the_actor_then_releases_it(tmp_path):
+    cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=1, ranges=FLAT),
+                      ppo=PPOConfig(num_steps_per_env=8, critic_warmup=2), iterations=1, workers=1, save_every=1)
+    out = str(tmp_path / "run")
+    cks = []
+    for n in (1, 2, 3):
+        train(replace(cfg, iterations=n), out, resume=n > 1, progress=False)
+        cks.append(torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False))
+    actor = [{k: v for k, v in c["actor_state_dict"].items() if k.startswith(("mlp", "distribution"))} for c in cks]
+    assert all(torch.equal(actor[0][k], actor[1][k]) for k in actor[0])  # iterations 0, 1: frozen
+    assert any(not torch.equal(cks[0]["critic_state_dict"][k], cks[1]["critic_state_dict"][k])
+               for k in cks[0]["critic_state_dict"] if k.startswith("mlp"))  # the critic learned
+    assert any(not torch.equal(actor[1][k], actor[2][k]) for k in actor[1])  # iteration 2: released
+    # the residual policy starts near zero: the output layer was shrunk
+    assert float(cks[0]["actor_state_dict"]["mlp.4.weight"].abs().max()) < 0.01
 
 
 def test_dataset_is_collected_in_chunks(tmp_path):

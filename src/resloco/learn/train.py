@@ -39,6 +39,11 @@ class PPOConfig:
     desired_kl: float = 0.01
     init_std: float = 0.2
     """Initial action noise (actions are in [−1, 1])."""
+    critic_warmup: int = 25
+    """PPO iterations at the start in which only the critic learns (the actor stays the near-zero
+    residual): with an untrained critic the advantages are noise, and the actor's random walk in the
+    foothold residual (a state feedback, like a random change of the Raibert gains) made the robot fall
+    twenty times more often than the nominal controller within 40 iterations."""
     last_layer_scale: float = 0.01
     """The actor's output layer is initialised at this fraction of the default (see _small_last_layer)."""
 
@@ -215,7 +220,7 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
     try:
         for it in range(start, cfg.iterations):
             t_it = time.time()
-            losses = _iteration(runner, env, cfg.ppo.num_steps_per_env)
+            losses = _iteration(runner, env, cfg.ppo.num_steps_per_env, freeze_actor=it < cfg.ppo.critic_warmup)
             stats = env.stats.pop()
             dt = time.time() - t_it
             hazard = stats.pop("falls_per_step") * cfg.env.episode_length
@@ -259,8 +264,10 @@ def _small_last_layer(actor, scale: float) -> None:
         last.bias.zero_()
 
 
-def _iteration(runner, env, num_steps: int) -> dict:
-    """One PPO iteration: collect num_steps per env, then update (rsl_rl's algorithm, our loop)."""
+def _iteration(runner, env, num_steps: int, freeze_actor: bool = False) -> dict:
+    """One PPO iteration: collect num_steps per env, then update (rsl_rl's algorithm, our loop). With
+    ``freeze_actor`` the actor's network and action noise are restored after the update (the critic
+    learns; the observation normaliser keeps its statistics)."""
     alg = runner.alg
     alg.train_mode()
     obs = env.obs_now
@@ -271,7 +278,12 @@ def _iteration(runner, env, num_steps: int) -> dict:
             alg.process_env_step(obs, rewards, dones, extras)
         alg.compute_returns(obs)
     env.obs_now = obs
-    return alg.update()
+    if not freeze_actor:
+        return alg.update()
+    keep = {k: v.clone() for k, v in alg.actor.state_dict().items() if not k.startswith("obs_normalizer")}
+    losses = alg.update()
+    alg.actor.load_state_dict(keep, strict=False)
+    return losses
 
 
 def _save(runner, path: str, it: int) -> None:
