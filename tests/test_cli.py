@@ -47,3 +47,27 @@ def test_res_dyn_run_plots_the_residual(tmp_path, capsys):
     out = tmp_path / "rd"
     assert main(["run", "--controller", "res-dyn", "--duration", "1.2", "--out", str(out)]) == 0
     assert (out / "residual_dynamics.png").exists()
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["run", "--t-stance", "0"], "--t-stance"),
+        (["run", "--rd", "oracle"], "oracle"),
+        (["run", "--controller", "res-dyn", "--rd", "learned", "--rd-checkpoint", "/nope.pt"], "/nope.pt"),
+        (["fit-rd", "--dataset", "/no/such/dir"], "/no/such/dir"),
+        (["fit-rd", "--dataset", ".", "--history", "-1"], "history"),
+        (["export"], "--policy"),
+        (["export", "--policy", "/nope.pt"], "/nope.pt"),
+        (["eval", "--controllers", "res-all:magic"], "magic"),
+        (["eval", "--controllers", "res-all:analytic:oracle"], "oracle"),
+        (["train", "--critic-warmup", "-2"], "-2"),
+        (["train", "--curriculum-start", "1.5"], "1.5"),
+    ],
+)
+def test_new_commands_reject_bad_input_in_one_line(argv, needle, capsys, tmp_path):
+    code = main([*argv, "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2, err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert needle in err

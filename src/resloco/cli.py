@@ -68,6 +68,7 @@ def _parser() -> argparse.ArgumentParser:
     x.add_argument("--payload", type=float, default=6.0, help="robustness: payload mass (kg)")
     x.add_argument("--push-force", type=float, default=60.0, help="robustness: push force (N)")
     x.add_argument("--out", default=None)
+    x.add_argument("--policy", default=None, help="robustness: π_RF checkpoint for res-all (default: the shipped one)")
     x.add_argument("--seeds", type=int, default=20)
     x.add_argument("--duration", type=float, default=10.0)
 
@@ -202,7 +203,8 @@ def cmd_experiment(a) -> int:
 
         if not 0 <= a.payload <= 20:
             raise ValueError(f"--payload {a.payload} out of range; allowed: 0 to 20 kg")
-        robustness_experiment(out, scenario=RobustnessScenario(payload_mass=a.payload, push_force=a.push_force))
+        robustness_experiment(out, scenario=RobustnessScenario(payload_mass=a.payload, push_force=a.push_force),
+                              policy=a.policy)
     else:
         from resloco.experiments.robustness import sweep_experiment
 
