@@ -226,6 +226,7 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
             hazard = stats.pop("falls_per_step") * cfg.env.episode_length
             rows.append({"iteration": it, "policy_steps": (it + 1) * steps_per_it,
                          "steps_per_s": steps_per_it / dt, **stats, "fall_hazard": hazard, "level": level,
+                         "update_s": losses.pop("update_s"),
                          **{f"loss_{k}": float(v) for k, v in losses.items()}})
             if writer is not None:
                 for k, v in rows[-1].items():
@@ -278,11 +279,14 @@ def _iteration(runner, env, num_steps: int, freeze_actor: bool = False) -> dict:
             alg.process_env_step(obs, rewards, dones, extras)
         alg.compute_returns(obs)
     env.obs_now = obs
-    if not freeze_actor:
-        return alg.update()
-    keep = {k: v.clone() for k, v in alg.actor.state_dict().items() if not k.startswith("obs_normalizer")}
-    losses = alg.update()
-    alg.actor.load_state_dict(keep, strict=False)
+    t_update = time.perf_counter()
+    keep = None
+    if freeze_actor:
+        keep = {k: v.clone() for k, v in alg.actor.state_dict().items() if not k.startswith("obs_normalizer")}
+    losses = dict(alg.update())
+    if keep is not None:
+        alg.actor.load_state_dict(keep, strict=False)
+    losses["update_s"] = time.perf_counter() - t_update
     return losses
 
 
@@ -293,8 +297,9 @@ def _save(runner, path: str, it: int) -> None:
 
 def _write_curve(path: str, rows: list[dict]) -> None:
     def w(tmp):
+        names = list(dict.fromkeys(k for r in rows for k in r))  # union: a resumed run may add columns
         with open(tmp, "w", newline="") as f:
-            wr = csv.DictWriter(f, fieldnames=list(rows[0]))
+            wr = csv.DictWriter(f, fieldnames=names, restval="")
             wr.writeheader()
             wr.writerows(rows)
 
