@@ -148,3 +148,17 @@ def test_onnx_export_matches_pytorch(tmp_path):
     assert np.all(np.abs(dp) <= np.tile([0.1, 0.1, 0.03], 4) + 1e-6)
     with pytest.raises(ValueError, match="does not exist"):
         OnnxModule(str(tmp_path / "missing.onnx"))
+
+
+def test_rd_compare_runs_the_learned_module_beside_the_analytic_one(tmp_path):
+    from resloco.experiments.robustness import RobustnessScenario, rd_compare_experiment
+
+    ck = str(tmp_path / "rd.pt")
+    _zero_rd_checkpoint(ck)
+    sc = RobustnessScenario(payload_mass=3.0, t_payload=0.8, t_pushes=(1.4,), directions=((0.0, 1.0),),
+                            duration=2.0)
+    rep = rd_compare_experiment(str(tmp_path / "cmp"), rd_checkpoint=ck, estimator="kf", scenario=sc)
+    assert rep["summary"]["success"]
+    assert os.path.exists(tmp_path / "cmp" / "rd_compare.png")
+    # the shadow predicts 0; the analytic residual sees the payload, so they disagree in phase B
+    assert rep["phases"]["B"]["v̇_z"] > 0.5

@@ -63,8 +63,10 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--duration", type=float, default=6.0, help="--course: seconds per terrain")
     d.add_argument("--no-video", action="store_true")
 
-    x = sub.add_parser("experiment", help="named, seeded experiments: nominal | robustness | sweep")
-    x.add_argument("name", help="nominal | robustness | sweep")
+    x = sub.add_parser("experiment", help="named, seeded experiments: nominal | robustness | sweep | rd-compare")
+    x.add_argument("name", help="nominal | robustness | sweep | rd-compare")
+    x.add_argument("--rd-checkpoint", default=None, help="rd-compare: π_RD checkpoint (default: the shipped one)")
+    x.add_argument("--estimator", default="kf", help="rd-compare: state fed to π_RD: kf | ground-truth")
     x.add_argument("--payload", type=float, default=6.0, help="robustness: payload mass (kg)")
     x.add_argument("--push-force", type=float, default=60.0, help="robustness: push force (N)")
     x.add_argument("--out", default=None)
@@ -185,7 +187,7 @@ def cmd_demo(a) -> int:
     return 0
 
 
-EXPERIMENTS = ("nominal", "robustness", "sweep")
+EXPERIMENTS = ("nominal", "robustness", "sweep", "rd-compare")
 
 
 def cmd_experiment(a) -> int:
@@ -205,6 +207,12 @@ def cmd_experiment(a) -> int:
             raise ValueError(f"--payload {a.payload} out of range; allowed: 0 to 20 kg")
         robustness_experiment(out, scenario=RobustnessScenario(payload_mass=a.payload, push_force=a.push_force),
                               policy=a.policy)
+    elif a.name == "rd-compare":
+        from resloco.experiments.episode import check_estimator
+        from resloco.experiments.robustness import rd_compare_experiment
+
+        check_estimator(a.estimator)
+        rd_compare_experiment(out, rd_checkpoint=a.rd_checkpoint, estimator=a.estimator)
     else:
         from resloco.experiments.robustness import sweep_experiment
 

@@ -14,9 +14,10 @@ DEFAULT_POLICY = "checkpoints/res_footstep/checkpoint.pt"
 """π_RF used by res-all unless another checkpoint is given."""
 DEFAULT_RD = "checkpoints/res_dynamics/checkpoint.pt"
 """π_RD used by ``rd="learned"`` unless another checkpoint is given."""
-RD_KINDS = ("analytic", "learned")
+RD_KINDS = ("analytic", "learned", "analytic+learned")
 """Residual-dynamics implementations: the filtered analytic residual (privileged: needs the true state
-change and the applied forces) or π_RD (proprioception only)."""
+change and the applied forces) or π_RD (proprioception only); "analytic+learned" drives with the
+analytic residual and runs π_RD beside it on the same inputs (recorded as ``f_res_shadow``)."""
 
 
 def check_controller(name: str) -> str:
@@ -46,10 +47,12 @@ def make_controller(name: str, num_envs: int, cfg: ControllerConfig = Controller
 
         ctl.footstep_policy = PolicyFootstepResidual(policy or DEFAULT_POLICY, num_envs)
     if name in ("res-dyn", "res-all"):
-        if rd == "learned":
-            from resloco.residual.learned import LearnedResidual
-
-            ctl.rd = LearnedResidual(rd_checkpoint or DEFAULT_RD, num_envs, ctl, decimation=cfg.decimation)
+        analytic = AnalyticResidual(num_envs, ctl.mass, ctl.inertia_b, dt=cfg.dt, fc=rd_cutoff, source=rd_source)
+        if rd == "analytic":
+            ctl.rd = analytic
         else:
-            ctl.rd = AnalyticResidual(num_envs, ctl.mass, ctl.inertia_b, dt=cfg.dt, fc=rd_cutoff, source=rd_source)
+            from resloco.residual.learned import LearnedResidual, ShadowResidual
+
+            learned = LearnedResidual(rd_checkpoint or DEFAULT_RD, num_envs, ctl, decimation=cfg.decimation)
+            ctl.rd = learned if rd == "learned" else ShadowResidual(analytic, learned)
     return ctl

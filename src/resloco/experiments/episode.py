@@ -109,6 +109,7 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
     ctl = make_controller(controller, N, ctrl_cfg, rd=rd, rd_source=rd_source, policy=policy,
                           rd_checkpoint=rd_checkpoint)
     pol = ctl.footstep_policy
+    shadow = hasattr(ctl.rd, "shadow_value")
     measured = getattr(ctl.rd, "source", None) == "measured"
     est = Estimator(estimator, sim, ctl.gait)
     est.reset()
@@ -169,6 +170,8 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
                                  ("f_res", ctl.f_res), ("v_est", st.v_w), ("qpos", sim.qpos),
                                  ("feet", ctl.feet_w), ("dphi", ctl.dphi_res), ("dp_res", ctl.dp_res_h)):
                     tr[key].append(np.array(val, copy=True))
+                if shadow:
+                    tr.setdefault("f_res_shadow", []).append(ctl.rd.shadow_value())
             if not alive.any():
                 break
     wall = time.perf_counter() - wall0

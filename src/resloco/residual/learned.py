@@ -111,3 +111,25 @@ class LearnedResidual:
 
     def value(self) -> np.ndarray:
         return self.f.copy()
+
+
+class ShadowResidual:
+    """Drives the controller with ``primary`` while ``shadow`` sees the same inputs; ``shadow_value`` is
+    the shadow's output (used to compare π_RD with the analytic residual on the same run)."""
+
+    def __init__(self, primary, shadow):
+        self.primary, self.shadow = primary, shadow
+
+    def reset(self, mask=None) -> None:
+        self.primary.reset(mask)
+        self.shadow.reset(mask)
+
+    def observe(self, x, u_w, feet_w, state) -> None:
+        self.primary.observe(x, u_w, feet_w, state)
+        self.shadow.observe(x, u_w, feet_w, state)
+
+    def value(self):
+        return self.primary.value()
+
+    def shadow_value(self):
+        return self.shadow.value()
