@@ -110,7 +110,10 @@ def plot_fig4(traces: dict, sc: RobustnessScenario, path: str, window: tuple[flo
     names = [n for n in traces if n != "vanilla-mpc"] or list(traces)
     t0 = sc.t_pushes[0]
     a, b = t0 + window[0], t0 + window[1]
-    fig, axs = plt.subplots(3, len(names) + 1, figsize=(4.2 * (len(names) + 1), 7.5), squeeze=False)
+    fig = plt.figure(figsize=(4.4 * (len(names) + 1), 8.0))
+    gs = fig.add_gridspec(3, len(names) + 1)
+    axs = np.array([[fig.add_subplot(gs[r, c]) for c in range(len(names))] + [None] for r in range(3)],
+                   dtype=object)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for col, name in enumerate(names):
         tr = traces[name]
@@ -123,6 +126,8 @@ def plot_fig4(traces: dict, sc: RobustnessScenario, path: str, window: tuple[flo
             for s0, s1 in zip(edges[::2], edges[1::2]):
                 ax.broken_barh([(t[s0], t[s1 - 1] - t[s0])], (3 - leg - 0.4, 0.8), color=colors[leg])
         ax.axvspan(t0, t0 + sc.push_duration, color="tab:red", alpha=0.25)
+        ax.axvspan(t0 + sc.push_duration, t0 + sc.push_duration + 1.0, color="0.5", alpha=0.15)
+        ax.set_xlim(a, b)
         ax.set_yticks(range(4), list(reversed(go1.LEG_ORDER)))
         ax.set_title(f"{name}: gait around the first push")
         axs[1, col].plot(t, tr["dphi"][sel] if "dphi" in tr else np.zeros((t.size, 4)), lw=1)
@@ -133,7 +138,8 @@ def plot_fig4(traces: dict, sc: RobustnessScenario, path: str, window: tuple[flo
         axs[2, col].set_xlabel("t (s)")
         for r in (1, 2):
             axs[r, col].axvspan(t0, t0 + sc.push_duration, color="tab:red", alpha=0.25)
-    ax = axs[0, -1]
+            axs[r, col].set_xlim(a, b)
+    ax = fig.add_subplot(gs[:, -1])
     for k, name in enumerate(names):
         tr = traces[name]
         sel = np.flatnonzero((tr["t"] >= a) & (tr["t"] < b))
@@ -145,12 +151,12 @@ def plot_fig4(traces: dict, sc: RobustnessScenario, path: str, window: tuple[flo
             rows = land[tr["stance"][land, leg].astype(bool)] if land.size else land
             pts = tr["foothold"][rows, leg, :2] - base
             ax.plot(pts[:, 0], pts[:, 1], "o" if k == 0 else "x", color=colors[leg], ms=5,
-                    label=f"{name} {go1.LEG_ORDER[leg]}" if leg == 0 else None)
+                    label=f"{name} {go1.LEG_ORDER[leg]}")
     ax.set_aspect("equal")
-    ax.set_title("footholds (m), relative to the trunk at the window start")
-    ax.legend(fontsize=7)
-    axs[1, -1].axis("off")
-    axs[2, -1].axis("off")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title("touchdowns, top-down,\nrelative to the trunk at the window start")
+    ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
