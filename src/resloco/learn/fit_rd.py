@@ -13,7 +13,7 @@ metrics are reported twice: teacher-forced (the analytic f̂_{k−1} as input) a
 own previous prediction, as deployed).
 
 Run folder: ``config.json``, ``curve.csv`` / ``curve.png`` (loss per epoch), ``checkpoint.pt`` (best held-out
-loss, written atomically), ``last.pt`` (for ``--resume``), ``metrics.json`` (per-component R² and RMSE).
+closed-loop loss, written atomically), ``last.pt`` (for ``--resume``), ``metrics.json`` (per-component R² and RMSE).
 """
 
 from __future__ import annotations
@@ -182,14 +182,11 @@ def fit_rd(cfg: FitConfig, out: str, resume: bool = False, progress: bool = True
         return torch.from_numpy(x.reshape(len(rows), -1)), torch.from_numpy(y.astype(np.float32))
 
     def val_loss() -> float:
+        """Held-out MSE (standardised) of the closed-loop predictions, as deployed: the model is selected
+        on what it does when fed its own f̂, not on the teacher-forced inputs."""
         net.eval()
-        tot, n = 0.0, 0
-        with torch.inference_mode():
-            for k in range(0, va_rows.size, 16384):
-                x, y = batch(va_rows[k:k + 16384], noisy=False)
-                tot += float(((net.normalized(x) - y) ** 2).sum())
-                n += y.numel()
-        return tot / max(n, 1)
+        pred = closed_loop_predict(net, obs[va_rows], ep[va_rows], cfg.history)
+        return float((((pred - lab[va_rows]) / out_std) ** 2).mean())
 
     rows_log: list[dict] = []
     start_epoch, best, stale = 0, float("inf"), 0
@@ -291,7 +288,7 @@ def _write_curve(out: str, rows: list[dict]) -> None:
     fig, ax = plt.subplots(figsize=(6, 3.5))
     e = [r["epoch"] for r in rows]
     ax.plot(e, [r["train_loss"] for r in rows], label="train")
-    ax.plot(e, [r["val_loss"] for r in rows], label="held-out episodes")
+    ax.plot(e, [r["val_loss"] for r in rows], label="held-out episodes, closed loop")
     ax.set_xlabel("epoch")
     ax.set_ylabel("MSE (standardised f̂)")
     ax.set_yscale("log")

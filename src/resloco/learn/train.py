@@ -325,10 +325,12 @@ def plot_curve(out: str) -> str | None:
     import matplotlib.pyplot as plt
 
     steps = np.array([float(r["policy_steps"]) for r in rows]) / 1e6
-    fig, axs = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
-    for ax, key, label in zip(axs, ("mean_return", "failure_rate", "mean_episode_length"),
-                              ("mean episode return", "failures / ended episodes", "mean episode length (ticks)")):
-        ax.plot(steps, [float(r[key]) for r in rows], lw=1)
+    panels = [("mean_return", "mean episode return"), ("mean_episode_length", "mean episode length (ticks)"),
+              ("fall_hazard", "falls per 1000 env steps"), ("level", "curriculum level")]
+    panels = [(k, lab) for k, lab in panels if k in rows[-1]]
+    fig, axs = plt.subplots(len(panels), 1, figsize=(7, 2.2 * len(panels) + 0.5), sharex=True)
+    for ax, (key, label) in zip(np.atleast_1d(axs), panels):
+        ax.plot(steps, [float(r[key]) if r.get(key, "") != "" else np.nan for r in rows], lw=1)
         ax.set_ylabel(label)
     axs[-1].set_xlabel("policy steps (millions)")
     axs[0].set_title(f"PPO for π_RF: {os.path.basename(os.path.abspath(out))}")
