@@ -10,6 +10,15 @@ import numpy as np
 from resloco.sim.world import WorldConfig, build_model
 
 
+def tracking_camera(model: mujoco.MjModel, distance: float) -> mujoco.MjvCamera:
+    """A camera that follows the trunk from the front-left, slightly above."""
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+    cam.trackbodyid = model.body("trunk").id
+    cam.distance, cam.elevation, cam.azimuth = distance, -20.0, 120.0
+    return cam
+
+
 def render_video(world: WorldConfig, qpos: np.ndarray, t: np.ndarray, path: str, fps: int = 25,
                  size: tuple[int, int] = (480, 640), payload_on: np.ndarray | None = None) -> str:
     """Render the robot following ``qpos`` (T, 19) sampled at times ``t``. Returns the path."""
@@ -21,10 +30,7 @@ def render_video(world: WorldConfig, qpos: np.ndarray, t: np.ndarray, path: str,
         model.body_mass[model.body("payload").id] = world.payload_mass
     data = mujoco.MjData(model)
     renderer = mujoco.Renderer(model, height=size[0], width=size[1])
-    cam = mujoco.MjvCamera()
-    cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
-    cam.trackbodyid = model.body("trunk").id
-    cam.distance, cam.elevation, cam.azimuth = 1.6, -20.0, 120.0
+    cam = tracking_camera(model, 1.6)
     step = max(1, int(round(1.0 / (fps * (t[1] - t[0]))))) if len(t) > 1 else 1
     with imageio.get_writer(path, fps=fps, codec="libx264", quality=6, macro_block_size=16) as w:
         for i in range(0, len(t), step):
@@ -50,10 +56,7 @@ def render_side_by_side(world: WorldConfig, runs: dict[str, tuple[np.ndarray, np
     model = build_model(world)
     data = mujoco.MjData(model)
     renderer = mujoco.Renderer(model, height=size[0], width=size[1])
-    cam = mujoco.MjvCamera()
-    cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
-    cam.trackbodyid = model.body("trunk").id
-    cam.distance, cam.elevation, cam.azimuth = 1.8, -20.0, 120.0
+    cam = tracking_camera(model, 1.8)
     opt = mujoco.MjvOption()
     if fast:
         opt.geomgroup[:] = 0
