@@ -47,12 +47,17 @@ def make_controller(name: str, num_envs: int, cfg: ControllerConfig = Controller
 
         ctl.footstep_policy = PolicyFootstepResidual(policy or DEFAULT_POLICY, num_envs)
     if name in ("res-dyn", "res-all"):
-        analytic = AnalyticResidual(num_envs, ctl.mass, ctl.inertia_b, dt=cfg.dt, fc=rd_cutoff, source=rd_source)
-        if rd == "analytic":
-            ctl.rd = analytic
-        else:
-            from resloco.residual.learned import LearnedResidual, ShadowResidual
+        analytic = learned = None
+        if rd in ("analytic", "analytic+learned"):
+            analytic = AnalyticResidual(num_envs, ctl.mass, ctl.inertia_b, dt=cfg.dt, fc=rd_cutoff, source=rd_source)
+        if rd in ("learned", "analytic+learned"):
+            from resloco.residual.learned import LearnedResidual
 
             learned = LearnedResidual(rd_checkpoint or DEFAULT_RD, num_envs, ctl, decimation=cfg.decimation)
-            ctl.rd = learned if rd == "learned" else ShadowResidual(analytic, learned)
+        if analytic is not None and learned is not None:
+            from resloco.residual.learned import ShadowResidual
+
+            ctl.rd = ShadowResidual(analytic, learned)
+        else:
+            ctl.rd = analytic if analytic is not None else learned
     return ctl

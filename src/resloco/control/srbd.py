@@ -89,11 +89,13 @@ def skew(v: np.ndarray) -> np.ndarray:
 
 
 def nominal_derivative(
-    x: np.ndarray, u_w: np.ndarray, feet_w: np.ndarray, mass: float, inertia_b: np.ndarray
+    x: np.ndarray, u_w: np.ndarray, feet_w: np.ndarray, mass: float, inertia_b: np.ndarray,
+    inertia_inv: np.ndarray | None = None,
 ) -> np.ndarray:
     """f_n(x, u): the nominal continuous dynamics evaluated at x (not linearised).
 
     x (N, 12); u_w (N, 4, 3) ground forces; feet_w (N, 4, 3) contact points. Returns ẋ (N, 12).
+    ``inertia_inv`` (I_B⁻¹) may be passed by callers that evaluate this every step.
     Used by the analytic residual-dynamics module.
     """
     R = _rotation_from_rpy(x[:, 3:6])
@@ -103,19 +105,9 @@ def nominal_derivative(
     xd[:, 0:3] = x[:, 6:9]
     xd[:, 3:6] = np.matmul(euler_rate_map(x[:, 3:6]), x[:, 9:12, None])[..., 0]
     xd[:, 6:9] = u_w.sum(axis=1) / mass + GRAVITY_W
-    xd[:, 9:12] = rotate_t(R, torque_w) @ _inverse(inertia_b).T
+    inv = np.linalg.inv(inertia_b) if inertia_inv is None else inertia_inv
+    xd[:, 9:12] = rotate_t(R, torque_w) @ inv.T
     return xd
-
-
-_INV_CACHE: dict = {}
-
-
-def _inverse(inertia_b: np.ndarray) -> np.ndarray:
-    key = inertia_b.tobytes()
-    inv = _INV_CACHE.get(key)
-    if inv is None:
-        inv = _INV_CACHE[key] = np.linalg.inv(inertia_b)
-    return inv
 
 
 def _rotation_from_rpy(rpy: np.ndarray) -> np.ndarray:

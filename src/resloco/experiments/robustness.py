@@ -112,14 +112,13 @@ def plot_fig4(traces: dict, sc: RobustnessScenario, path: str, window: tuple[flo
     a, b = t0 + window[0], t0 + window[1]
     fig = plt.figure(figsize=(4.4 * (len(names) + 1), 8.0))
     gs = fig.add_gridspec(3, len(names) + 1)
-    axs = np.array([[fig.add_subplot(gs[r, c]) for c in range(len(names))] + [None] for r in range(3)],
-                   dtype=object)
+    axs = [[fig.add_subplot(gs[r, c]) for c in range(len(names))] for r in range(3)]
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for col, name in enumerate(names):
         tr = traces[name]
         sel = (tr["t"] >= a) & (tr["t"] < b)
         t = tr["t"][sel]
-        ax = axs[0, col]
+        ax = axs[0][col]
         for leg in range(4):  # stance bars
             st = tr["stance"][sel, leg].astype(bool)
             edges = np.flatnonzero(np.diff(np.r_[0, st.astype(int), 0]))
@@ -130,15 +129,15 @@ def plot_fig4(traces: dict, sc: RobustnessScenario, path: str, window: tuple[flo
         ax.set_xlim(a, b)
         ax.set_yticks(range(4), list(reversed(go1.LEG_ORDER)))
         ax.set_title(f"{name}: gait around the first push")
-        axs[1, col].plot(t, tr["dphi"][sel] if "dphi" in tr else np.zeros((t.size, 4)), lw=1)
-        axs[1, col].set_ylabel("phase residual δΦ per tick")
+        axs[1][col].plot(t, tr["dphi"][sel] if "dphi" in tr else np.zeros((t.size, 4)), lw=1)
+        axs[1][col].set_ylabel("phase residual δΦ per tick")
         dp = tr["dp_res"][sel] if "dp_res" in tr else np.zeros((t.size, 4, 3))
-        axs[2, col].plot(t, np.linalg.norm(dp[..., :2], axis=-1), lw=1)
-        axs[2, col].set_ylabel("|δp_xy| (m)")
-        axs[2, col].set_xlabel("t (s)")
+        axs[2][col].plot(t, np.linalg.norm(dp[..., :2], axis=-1), lw=1)
+        axs[2][col].set_ylabel("|δp_xy| (m)")
+        axs[2][col].set_xlabel("t (s)")
         for r in (1, 2):
-            axs[r, col].axvspan(t0, t0 + sc.push_duration, color="tab:red", alpha=0.25)
-            axs[r, col].set_xlim(a, b)
+            axs[r][col].axvspan(t0, t0 + sc.push_duration, color="tab:red", alpha=0.25)
+            axs[r][col].set_xlim(a, b)
     ax = fig.add_subplot(gs[:, -1])
     for k, name in enumerate(names):
         tr = traces[name]

@@ -61,6 +61,7 @@ class AnalyticResidual:
         if source not in SOURCES:
             raise ValueError(f"residual force source {source!r} is not known; allowed: {', '.join(SOURCES)}")
         self.num_envs, self.mass, self.inertia_b, self.dt = num_envs, mass, inertia_b, dt
+        self._inertia_inv = np.linalg.inv(inertia_b)
         self.source = source
         self.clip = clip
         self.filter = LowPass(num_envs, 12, fc=fc, fs=1.0 / dt)
@@ -86,7 +87,8 @@ class AnalyticResidual:
             u_w = self.measured_forces
         dx = (x - self._x_prev) / self.dt
         dx[:, 3:6] = _wrap(x[:, 3:6] - self._x_prev[:, 3:6]) / self.dt
-        f_n = nominal_derivative(self._x_prev, self._u_prev, self._feet_prev, self.mass, self.inertia_b)
+        f_n = nominal_derivative(self._x_prev, self._u_prev, self._feet_prev, self.mass, self.inertia_b,
+                                 self._inertia_inv)
         raw = np.clip(dx - f_n, -self.clip, self.clip)
         raw[~self._valid] = 0.0
         self.raw = raw
