@@ -48,7 +48,7 @@ def _stand(world: WorldConfig, duration: float):
 def test_residual_small_when_standing_still():
     res = _stand(WorldConfig(), 2.0)
     tr = res["trace"]
-    late = tr["t"] > 1.0
+    late = tr["t"] > 1.5  # the rotational rows settle at 3 Hz
     assert res["summary"]["success"]
     assert np.abs(tr["f_res"][late, 6:9]).max() < 0.3  # m/s²
     assert np.abs(tr["f_res"][late, 9:12]).max() < 1.5  # rad/s²

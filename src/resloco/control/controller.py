@@ -46,9 +46,11 @@ class ControllerConfig:
     """Swing phase at which the foot's horizontal motion starts (lift first)."""
     swing_xy_end: float = 0.7
     """Swing phase at which the foot's horizontal motion is complete."""
-    kp_swing: tuple[float, float, float] = (800.0, 800.0, 800.0)
-    """Cartesian swing stiffness (N/m), trunk frame."""
-    kd_swing: tuple[float, float, float] = (20.0, 20.0, 20.0)
+    kp_swing: tuple[float, float, float] = (1500.0, 1500.0, 1500.0)
+    """Cartesian swing stiffness (N/m), trunk frame. A foot that lags its swing curve lands short and
+    its stance sweeps into the knee limit; at 800 N/m, 20 N s/m, combined commands near 1 m/s (v_x with
+    some v_y) fell in 22 % of clean episodes, at 1500, 40 in none (README, "Nominal controller")."""
+    kd_swing: tuple[float, float, float] = (40.0, 40.0, 40.0)
     """Cartesian swing damping (N s/m)."""
     dt: float = 0.001
     """Leg-control period (s)."""
@@ -60,6 +62,12 @@ class ControllerConfig:
     """Also add the leg bias torques on stance legs (else swing legs only)."""
     compensate_legs: bool = True
     """Add the legs' gravity/Coriolis torques and joint damping to the commanded torques."""
+    settle_kp: float = 60.0
+    """While settling after a reset, a joint PD towards the home posture is added to the MPC's stance
+    torques (Nm/rad): force control alone lets the legs splay while a tilted or dropped robot lands
+    (without it 3 of 18 tilted/dropped starts walked off, with it 18; README, "Nominal controller")."""
+    settle_kd: float = 2.0
+    """Joint damping of the settling PD (Nm s/rad)."""
 
     @property
     def decimation(self) -> int:
@@ -94,6 +102,8 @@ class Controller:
         self.p_des_xy = np.zeros((N, 2))
         self.v_mean_w = np.zeros((N, 3))
         self.last_tau = np.zeros((N, 12))
+        self.walk_time = np.zeros(N)
+        """Time since settling ended (s), per env: commands ramp in from there."""
 
     # ------------------------------------------------------------------ residual interface
     def set_footstep_residual(self, dp_h: np.ndarray | None = None, dphi: np.ndarray | None = None) -> None:
@@ -119,6 +129,7 @@ class Controller:
         self.ground_z[mask] = feet[mask, :, 2] - go1.FOOT_RADIUS
         self.p_des_xy[mask] = self.srb_state(state)[mask, 0:2]
         self.v_mean_w[mask] = state.v_w[mask]
+        self.walk_time[mask] = 0.0
         self.tick = 0
 
     # ------------------------------------------------------------------ helpers
@@ -150,7 +161,9 @@ class Controller:
         """One 1 kHz tick. cmd (N, 3) = [v_x, v_y, ω_z] in the yaw-aligned frame. Returns τ (N, 12)."""
         cfg = self.cfg
         N = self.num_envs
-        if self.gait.hold.any():  # settling after a reset: stand still first
+        if self.gait.hold.any():  # settling after a reset: stand still first, until level
+            tilt = np.abs(state.rpy[:, :2]).max(axis=1) > cfg.gait.settle_tilt
+            self.gait.extend_hold(tilt, cfg.dt)
             cmd = np.where(self.gait.hold[:, None] > 0, 0.0, cmd)
         qL = state.q.reshape(N, 4, 3)
         pb = go1.foot_position_b(qL)
@@ -169,10 +182,15 @@ class Controller:
             land = switched & self.gait.stance
             self.liftoff_w[lift] = feet_w[lift]
             self.ground_z[land] = feet_w[land][:, 2] - go1.FOOT_RADIUS
+        if self.gait.hold.any():
+            h = self.gait.hold > 1e-9
+            self.ground_z[h] = feet_w[h][..., 2] - go1.FOOT_RADIUS
+            self.liftoff_w[h] = feet_w[h]
         if mpc_tick:  # 100 Hz; a leg that switches between ticks keeps the last forces until the next one
             self._plan_and_solve(state, x, feet_w, cmd)
         tau = self._leg_torques(state, qL, pb, J)
         self.last_tau = tau
+        self.walk_time += np.where(self.gait.hold > 1e-9, 0.0, cfg.dt)
         self.tick += 1
         return tau
 
@@ -222,4 +240,8 @@ class Controller:
         if cfg.compensate_legs:
             bias = state.leg_bias if cfg.stance_bias else state.leg_bias * np.repeat(~gait.stance, 3, axis=1)
             tau = tau + bias + go1.JOINT_DAMPING * state.qd + go1.JOINT_FRICTIONLOSS * np.tanh(state.qd / 0.05)
+        settling = gait.hold > 1e-9
+        if settling.any() and (cfg.settle_kp > 0 or cfg.settle_kd > 0):
+            pd = cfg.settle_kp * (go1.HOME_JOINTS - state.q) - cfg.settle_kd * state.qd
+            tau = tau + pd * settling[:, None]
         return np.clip(tau, -go1.TORQUE_LIMITS, go1.TORQUE_LIMITS)

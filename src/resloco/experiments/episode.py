@@ -4,7 +4,8 @@ summary metrics of DESIGN.md §5.
 Metric definitions (refinements written down here):
 - ``rms_vel_error`` = sqrt(mean_t (e_vx² + e_vy² + e_ωz²)), v of the trunk in the yaw-aligned frame,
   sampled at 100 Hz from t = 1 s to the end or the fall; the robot first settles on four feet for
-  ``gait.settle_time`` (0.3 s), then the command ramps in over 0.5 s.
+  ``gait.settle_time`` (0.3 s, longer while it is tilted, up to ``gait.settle_max``), then the command
+  ramps in over 0.5 s.
 - ``rms_vel_error_cycle``: the same with the error averaged over one gait cycle (0.6 s) first, i.e.
   tracking without the trot's own lateral sway (reported beside, not instead of, rms_vel_error).
 - ``rms_roll`` likewise over roll (roll* = 0).
@@ -118,7 +119,6 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
     dur = np.array([e.duration for e in episodes])
     ramp = np.array([max(e.cmd_ramp, 1e-6) for e in episodes])
     n_ticks = int(round(dur.max() / sim.dt))
-    settle = ctrl_cfg.gait.settle_time
     alive = np.ones(N, dtype=bool)
     fall_time = np.full(N, np.nan)
     shin_time = np.full(N, np.nan)
@@ -135,7 +135,7 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
         it = tqdm(it, desc="simulating", unit="ms", mininterval=1.0)
     for k in it:
         t = k * sim.dt
-        cmd = cmd_full * np.clip((t - settle) / ramp, 0.0, 1.0)[:, None]
+        cmd = cmd_full * np.clip(ctl.walk_time / ramp, 0.0, 1.0)[:, None]
         st = est.state()
         if measured:
             ctl.rd.measured_forces = sim.foot_contact_forces()

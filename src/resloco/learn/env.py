@@ -224,11 +224,11 @@ class ResidualFootstepEnv(VecEnv):
 
     # -------------------------------------------------------------- pieces
     def _command(self) -> np.ndarray:
-        """The episode's command, ramped in over ``cmd_ramp`` seconds. Shape: (N, 3)."""
+        """The episode's command, ramped in over ``cmd_ramp`` seconds once the robot has settled.
+        Shape: (N, 3)."""
         if self.cfg.cmd_ramp <= 0:
             return self.cmd
-        t = self.episode_length_buf.numpy() * self.cfg.controller.mpc_period - self.cfg.controller.gait.settle_time
-        return self.cmd * np.clip(t / self.cfg.cmd_ramp, 0.0, 1.0)[:, None]
+        return self.cmd * np.clip(self.ctl.walk_time / self.cfg.cmd_ramp, 0.0, 1.0)[:, None]
 
     def _failed(self, st: RobotState):
         fallen, _ = self.sim.fallen(st.p_w, st.rpy)

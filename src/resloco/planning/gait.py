@@ -27,14 +27,22 @@ class GaitConfig:
     t_swing: float = 0.3
     """Swing duration T_swing (s)."""
     settle_time: float = 0.3
-    """After a reset all four feet stay in stance this long (landing from the randomised initial height
-    and attitude) before the gait starts; 0 starts trotting at once."""
+    """After a reset all four feet stay in stance at least this long (landing from the randomised initial
+    height and attitude) before the gait starts; 0 starts trotting at once."""
+    settle_tilt: float = 0.05
+    """Settling goes on past ``settle_time`` while |roll| or |pitch| exceeds this (rad): a robot spawned
+    15° tilted starts its trot level instead of 10° tilted (Controller.step extends the hold)."""
+    settle_max: float = 1.0
+    """Settling ends after this long (s) regardless of the attitude."""
 
     def __post_init__(self):
         if self.name not in GAITS:
             raise ValueError(f"gait {self.name!r} is not known; allowed: {', '.join(GAITS)}")
         if self.settle_time < 0:
             raise ValueError(f"settle_time {self.settle_time} must be >= 0")
+        if self.settle_max < self.settle_time or self.settle_tilt < 0:
+            raise ValueError(f"settle_max {self.settle_max} must be >= settle_time {self.settle_time} and "
+                             f"settle_tilt {self.settle_tilt} >= 0")
         if self.t_stance <= 0 or self.t_swing <= 0:
             raise ValueError(f"gait durations must be > 0, got stance={self.t_stance}, swing={self.t_swing}")
 
@@ -51,6 +59,8 @@ class GaitScheduler:
         self.segment_stance = np.ones((num_envs, 4), dtype=bool)
         self.stance = np.ones((num_envs, 4), dtype=bool)
         self.hold = np.zeros(num_envs)
+        self.held = np.zeros(num_envs)
+        """Time spent settling since the last reset (s)."""
         self.reset()
 
     def reset(self, mask: np.ndarray | None = None) -> None:
@@ -68,7 +78,14 @@ class GaitScheduler:
         self.phase[mask] = ph
         self.segment_stance[mask] = st
         self.hold[mask] = self.cfg.settle_time
+        self.held[mask] = 0.0
         self.stance[mask] = True if self.cfg.settle_time > 0 else st
+
+    def extend_hold(self, unsettled: np.ndarray, dt: float) -> None:
+        """Keep settling one more ``dt`` where ``unsettled`` (N,) and the hold is about to end, up to
+        ``settle_max`` in all."""
+        ext = unsettled & (self.hold > 1e-9) & (self.hold <= dt + 1e-9) & (self.held + dt < self.cfg.settle_max)
+        self.hold[ext] += dt
 
     @property
     def segment_duration(self) -> np.ndarray:
@@ -85,6 +102,7 @@ class GaitScheduler:
         if GAITS[self.cfg.name] is None:
             return np.zeros((self.num_envs, 4), dtype=bool)
         settling = self.hold > 1e-9
+        self.held += np.where(settling, dt, 0.0)
         self.hold = np.maximum(self.hold - dt, 0.0)
         inc = dt / self.segment_duration
         if dphi is not None:

@@ -26,6 +26,13 @@ import numpy as np
 from resloco.control.srbd import nominal_derivative
 
 SOURCES = ("commanded", "measured")
+ANGULAR_CUTOFF = 3.0
+"""Cutoff (Hz) of the rotational components (Euler-rate and ω̇ rows). The paper filters all twelve at
+F_c = 10 Hz. In our MuJoCo Go1 the legs are 60 % of the mass and the single rigid body explains little of
+the trunk's angular acceleration (correlation 0.2-0.4 between ω̇ and I⁻¹τ while trotting): the ω̇ residual
+is a gait-periodic 14 rad/s² (RMS) leg-swing reaction that a 10 Hz filter passes, and feeding it back
+made res-dyn fall in 72 % of clean combined-command episodes that vanilla-mpc walks. At 3 Hz it walks
+all of them and still holds the 6 kg head payload (README, "Residual dynamics"). ``None`` uses F_c."""
 
 
 def iir_coefficient(fc: float, fs: float) -> float:
@@ -36,10 +43,12 @@ def iir_coefficient(fc: float, fs: float) -> float:
 
 
 class LowPass:
-    """Batched first-order IIR low-pass. State shape: (N, dim)."""
+    """Batched first-order IIR low-pass. State shape: (N, dim). ``fc`` may be one cutoff or one per
+    component."""
 
-    def __init__(self, num_envs: int, dim: int, fc: float = 10.0, fs: float = 1000.0):
-        self.a = iir_coefficient(fc, fs)
+    def __init__(self, num_envs: int, dim: int, fc=10.0, fs: float = 1000.0):
+        fcs = np.broadcast_to(np.asarray(fc, dtype=float), (dim,))
+        self.a = np.array([iir_coefficient(float(f), fs) for f in fcs])
         self.y = np.zeros((num_envs, dim))
 
     def reset(self, mask: np.ndarray | None = None, value: float = 0.0) -> None:
@@ -57,14 +66,17 @@ class AnalyticResidual:
     """The analytic, filtered residual; implements the controller's ``ResidualDynamics`` protocol."""
 
     def __init__(self, num_envs: int, mass: float, inertia_b: np.ndarray, dt: float = 0.001,
-                 fc: float = 10.0, source: str = "commanded", clip: float = 200.0):
+                 fc: float = 10.0, source: str = "commanded", clip: float = 200.0,
+                 fc_angular: float | None = ANGULAR_CUTOFF):
         if source not in SOURCES:
             raise ValueError(f"residual force source {source!r} is not known; allowed: {', '.join(SOURCES)}")
         self.num_envs, self.mass, self.inertia_b, self.dt = num_envs, mass, inertia_b, dt
         self._inertia_inv = np.linalg.inv(inertia_b)
         self.source = source
         self.clip = clip
-        self.filter = LowPass(num_envs, 12, fc=fc, fs=1.0 / dt)
+        fa = fc if fc_angular is None else fc_angular
+        self.fc = np.array([fc] * 3 + [fa] * 3 + [fc] * 3 + [fa] * 3)
+        self.filter = LowPass(num_envs, 12, fc=self.fc, fs=1.0 / dt)
         self.raw = np.zeros((num_envs, 12))
         self.measured_forces: np.ndarray | None = None
         self._x_prev = np.zeros((num_envs, 12))
