@@ -25,3 +25,19 @@ def test_pushes_of_the_scenario():
     assert Push.parse("4,0,60,0,0.1") == Push(4.0, (0.0, 60.0, 0.0), 0.1)
     with pytest.raises(ValueError, match="4,0"):
         Push.parse("4,0")
+
+
+def test_factor_rows_rebuild_the_eval_set():
+    from resloco.experiments.evaluate import eval_set
+    from resloco.experiments.factors import FACTORS, with_factors
+
+    eps = eval_set(1000, 6)
+    assert [with_factors(e, tuple(FACTORS)) for e in eps] == eps  # all put back: the eval set itself
+    clean = [with_factors(e, ()) for e in eps]
+    assert all(c.init_rpy == (0.0, 0.0, 0.0) and c.world.payload_mass == 0.0 and c.world.terrain.is_flat
+               and c.world.friction == 0.8 for c in clean)
+    assert np.allclose([c.cmd for c in clean], 0.5 * np.array([e.cmd for e in eps]))
+    one = with_factors(eps[0], ("friction",))
+    assert one.world.friction == eps[0].world.friction and one.init_dz == 0.0
+    with pytest.raises(ValueError, match="factor 'wind' is not known"):
+        with_factors(eps[0], ("wind",))

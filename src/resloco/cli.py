@@ -63,8 +63,11 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--duration", type=float, default=6.0, help="--course: seconds per terrain")
     d.add_argument("--no-video", action="store_true")
 
-    x = sub.add_parser("experiment", help="named, seeded experiments: nominal | robustness | sweep | rd-compare")
-    x.add_argument("name", help="nominal | robustness | sweep | rd-compare")
+    x = sub.add_parser("experiment",
+                       help="named, seeded experiments: nominal | robustness | sweep | rd-compare | factors")
+    x.add_argument("name", help="nominal | robustness | sweep | rd-compare | factors")
+    x.add_argument("--controllers", default="vanilla-mpc,res-dyn", help="factors: comma-separated controllers")
+    x.add_argument("--episodes", type=int, default=50, help="factors: held-out episodes")
     x.add_argument("--rd-checkpoint", default=None, help="rd-compare: π_RD checkpoint (default: the shipped one)")
     x.add_argument("--estimator", default="kf", help="rd-compare: state fed to π_RD: kf | ground-truth")
     x.add_argument("--payload", type=float, default=6.0, help="robustness: payload mass (kg)")
@@ -187,7 +190,7 @@ def cmd_demo(a) -> int:
     return 0
 
 
-EXPERIMENTS = ("nominal", "robustness", "sweep", "rd-compare")
+EXPERIMENTS = ("nominal", "robustness", "sweep", "rd-compare", "factors")
 
 
 def cmd_experiment(a) -> int:
@@ -213,6 +216,16 @@ def cmd_experiment(a) -> int:
 
         check_estimator(a.estimator)
         rd_compare_experiment(out, rd_checkpoint=a.rd_checkpoint, estimator=a.estimator)
+    elif a.name == "factors":
+        from resloco.controllers import check_controller
+        from resloco.experiments.factors import factors_experiment
+
+        names = [c for c in a.controllers.split(",") if c]
+        for c in names:
+            check_controller(c)
+        if a.episodes < 1:
+            raise ValueError(f"--episodes {a.episodes} must be >= 1")
+        factors_experiment(out, controllers=tuple(names), n=a.episodes, policy=a.policy)
     else:
         from resloco.experiments.robustness import sweep_experiment
 
