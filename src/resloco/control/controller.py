@@ -161,7 +161,8 @@ class Controller:
         """One 1 kHz tick. cmd (N, 3) = [v_x, v_y, ω_z] in the yaw-aligned frame. Returns τ (N, 12)."""
         cfg = self.cfg
         N = self.num_envs
-        if self.gait.hold.any():  # settling after a reset: stand still first, until level
+        settling = self.gait.hold > 1e-9
+        if settling.any():  # settling after a reset: stand still first, until level
             tilt = np.abs(state.rpy[:, :2]).max(axis=1) > cfg.gait.settle_tilt
             self.gait.extend_hold(tilt, cfg.dt)
             cmd = np.where(self.gait.hold[:, None] > 0, 0.0, cmd)
@@ -189,6 +190,12 @@ class Controller:
         if mpc_tick:  # 100 Hz; a leg that switches between ticks keeps the last forces until the next one
             self._plan_and_solve(state, x, feet_w, cmd)
         tau = self._leg_torques(state, qL, pb, J)
+        if self.rd is not None and settling.any():
+            # the landing impact and the settling PD are not in the model: the residual starts afresh
+            # when the walk starts, and the MPC gets none while settling
+            ended = settling & (self.gait.hold <= 1e-9)
+            if ended.any():
+                self.rd.reset(ended)
         self.last_tau = tau
         self.walk_time += np.where(self.gait.hold > 1e-9, 0.0, cfg.dt)
         self.tick += 1
@@ -219,6 +226,7 @@ class Controller:
         self.x_ref = x_ref[:, 0]
         if self.rd is not None:
             self.f_res = self.rd.value()
+            self.f_res[self.gait.hold > 1e-9] = 0.0
         self.u_w = self.mpc.solve(x, x_ref, lever, contact, self.f_res)
 
     def _leg_torques(self, state: RobotState, qL, pb, J) -> np.ndarray:
