@@ -128,9 +128,13 @@ def bench_control(num_worlds: int = 100, seconds: float = 1.0) -> dict:
     }
 
 
-def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 2, steps_per_env: int = 50) -> dict:
+def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, steps_per_env: int = 200) -> dict:
     """End-to-end PPO throughput (collection + update) on the Table I mixed terrain, beside the bare
-    MuJoCo rate of the same worlds (no controller, no learning) measured in the same run."""
+    MuJoCo rate of the same worlds (no controller, no learning) measured in the same run.
+
+    Iterations as in training (200 steps per env, actor and critic updated); the figure is the median
+    over the iterations after the first, whose 2 s all start from a reset: every robot settling on
+    four feet at once, with QPs twice the size of a trot's."""
     import tempfile
 
     from resloco.learn.env import EnvConfig, ResidualFootstepEnv
@@ -148,7 +152,8 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 2, step
     bare = num_envs * n_phys / (time.perf_counter() - t0)
     kinds = [w.cfg.terrain.kind for w in env.sim.worlds]
     del env, worlds
-    cfg = TrainConfig(env=env_cfg, ppo=PPOConfig(num_steps_per_env=steps_per_env), iterations=iterations,
+    cfg = TrainConfig(env=env_cfg, ppo=PPOConfig(num_steps_per_env=steps_per_env, critic_warmup=0),
+                      iterations=iterations,
                       workers=workers, save_every=10**9)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
@@ -159,8 +164,11 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 2, step
         with open(os.path.join(tmp, "curve.csv")) as f:
             rows = list(csv.DictReader(f))
     per_it = [float(r["steps_per_s"]) for r in rows]
+    steady = per_it[1:] if len(per_it) > 1 else per_it
     return {
-        "policy_steps_per_s": float(np.median(per_it)),
+        "policy_steps_per_s": float(np.median(steady)),
+        "policy_steps_per_s_first_iteration": per_it[0],
+        "iterations": len(per_it),
         "physics_steps_per_s": float(bare),
         "physics_steps_per_s_all_workers_estimate": float(bare * workers),
         "bare_policy_step_equivalent_per_s": float(bare * workers / 10.0),
