@@ -58,3 +58,20 @@ def test_faster_trot_holds_one_and_a_half_metres_per_second():
     assert s["success"]
     late = tr["t"] > 2.5
     assert abs(tr["v_h"][late, 0].mean() - 1.5) < 0.15
+
+
+def test_tilted_dropped_start_settles_level_then_walks():
+    """Table I's worst start: 15° roll and pitch, 10 cm above the nominal height. The robot lands,
+    stays on four feet until level, then trots; the residual stays off while it settles."""
+    ep = EpisodeConfig(cmd=(0.5, 0.0, 0.0), duration=3.0, init_rpy=(0.26, -0.26, 0.0), init_dz=0.1)
+    res = run_episodes([ep], controller="res-dyn")[0]
+    s, tr = res["summary"], res["trace"]
+    assert s["success"], s
+    four = tr["stance"].all(axis=1)
+    start = np.argmin(four)  # first sample with a foot in swing: the trot began
+    assert 0.3 <= tr["t"][start] <= 1.0 + 0.02
+    assert np.abs(tr["rpy"][start, :2]).max() < 0.08  # it began level (settle_tilt 0.05 at 1 kHz)
+    assert np.all(tr["f_res"][:start] == 0.0)
+    late = tr["t"] > 2.0
+    assert np.mean(tr["v_h"][late, 0]) > 0.3
+    assert np.abs(tr["rpy"][late, :2]).max() < 0.15

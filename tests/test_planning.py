@@ -51,6 +51,20 @@ def test_settling_holds_all_feet_then_starts_the_trot():
     assert np.allclose(g.phase[0], [0.0, 0.0, 0.0, 0.0])  # phases waited
 
 
+def test_settling_extends_while_unsettled_up_to_settle_max():
+    g = GaitScheduler(2, GaitConfig("trot", 0.3, 0.3, settle_time=0.05, settle_max=0.08))
+    unsettled = np.array([True, False])
+    for _ in range(200):
+        g.extend_hold(unsettled, 0.001)
+        g.step(0.001)
+        if not (g.hold > 1e-9).any():
+            break
+    assert g.held[0] == pytest.approx(0.08, abs=1.5e-3)  # held on to settle_max
+    assert g.held[1] == pytest.approx(0.05, abs=1.5e-3)  # settled: the nominal settle_time
+    with pytest.raises(ValueError, match="settle_max"):
+        GaitConfig(settle_time=0.5, settle_max=0.2)
+
+
 def test_unknown_gait_rejected():
     with pytest.raises(ValueError, match="gallop"):
         GaitConfig("gallop")
