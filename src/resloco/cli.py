@@ -102,7 +102,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--save-every", type=int, default=5)
     t.add_argument("--randomize-mpc-weights", action="store_true")
     t.add_argument("--resume", action="store_true")
-    t.add_argument("--init-std", type=float, default=0.2, help="initial action noise of the policy")
+    t.add_argument("--init-std", type=float, default=0.05, help="initial action noise of the policy")
     t.add_argument("--critic-warmup", type=int, default=25, help="first iterations that train the critic only")
     t.add_argument("--no-curriculum", action="store_true", help="train on the full Table I ranges from the start")
     t.add_argument("--curriculum-start", type=float, default=0.2, help="first curriculum level, in [0, 1]")

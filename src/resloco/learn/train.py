@@ -37,8 +37,12 @@ class PPOConfig:
     entropy_coef: float = 0.0
     max_grad_norm: float = 0.5
     desired_kl: float = 0.01
-    init_std: float = 0.2
-    """Initial action noise (actions are in [−1, 1])."""
+    init_std: float = 0.05
+    """Initial action noise (actions are in [−1, 1]). At 0.2 the exploration noise alone (2 cm of
+    foothold jitter every tick) made the robot fall 11x as often as the zero residual (0.44 against 0.04
+    falls per 1000 env steps at curriculum level 0.45), so the training hazard that drives the
+    curriculum measured the noise, not the policy: the second and third runs stalled at levels 0.35-0.6
+    while their deterministic policies were as safe as the zero residual (0.06)."""
     critic_warmup: int = 25
     """PPO iterations at the start in which only the critic learns (the actor stays the near-zero
     residual): with an untrained critic the advantages are noise, and the actor's random walk in the
