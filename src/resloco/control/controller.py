@@ -104,6 +104,7 @@ class Controller:
         self.last_tau = np.zeros((N, 12))
         self.walk_time = np.zeros(N)
         """Time since settling ended (s), per env: commands ramp in from there."""
+        self._holding = np.zeros(N, dtype=bool)
 
     # ------------------------------------------------------------------ residual interface
     def set_footstep_residual(self, dp_h: np.ndarray | None = None, dphi: np.ndarray | None = None) -> None:
@@ -183,21 +184,21 @@ class Controller:
             land = switched & self.gait.stance
             self.liftoff_w[lift] = feet_w[lift]
             self.ground_z[land] = feet_w[land][:, 2] - go1.FOOT_RADIUS
-        if self.gait.hold.any():
-            h = self.gait.hold > 1e-9
-            self.ground_z[h] = feet_w[h][..., 2] - go1.FOOT_RADIUS
-            self.liftoff_w[h] = feet_w[h]
+        holding = self._holding = self.gait.hold > 1e-9  # after this tick's gait step; used below
+        if holding.any():
+            self.ground_z[holding] = feet_w[holding][..., 2] - go1.FOOT_RADIUS
+            self.liftoff_w[holding] = feet_w[holding]
         if mpc_tick:  # 100 Hz; a leg that switches between ticks keeps the last forces until the next one
             self._plan_and_solve(state, x, feet_w, cmd)
         tau = self._leg_torques(state, qL, pb, J)
         if self.rd is not None and settling.any():
             # the landing impact and the settling PD are not in the model: the residual starts afresh
             # when the walk starts, and the MPC gets none while settling
-            ended = settling & (self.gait.hold <= 1e-9)
+            ended = settling & ~holding
             if ended.any():
                 self.rd.reset(ended)
         self.last_tau = tau
-        self.walk_time += np.where(self.gait.hold > 1e-9, 0.0, cfg.dt)
+        self.walk_time += np.where(holding, 0.0, cfg.dt)
         self.tick += 1
         return tau
 
@@ -226,7 +227,7 @@ class Controller:
         self.x_ref = x_ref[:, 0]
         if self.rd is not None:
             self.f_res = self.rd.value()
-            self.f_res[self.gait.hold > 1e-9] = 0.0
+            self.f_res[self._holding] = 0.0
         self.u_w = self.mpc.solve(x, x_ref, lever, contact, self.f_res)
 
     def _leg_torques(self, state: RobotState, qL, pb, J) -> np.ndarray:
@@ -248,8 +249,7 @@ class Controller:
         if cfg.compensate_legs:
             bias = state.leg_bias if cfg.stance_bias else state.leg_bias * np.repeat(~gait.stance, 3, axis=1)
             tau = tau + bias + go1.JOINT_DAMPING * state.qd + go1.JOINT_FRICTIONLOSS * np.tanh(state.qd / 0.05)
-        settling = gait.hold > 1e-9
-        if settling.any() and (cfg.settle_kp > 0 or cfg.settle_kd > 0):
+        if self._holding.any() and (cfg.settle_kp > 0 or cfg.settle_kd > 0):
             pd = cfg.settle_kp * (go1.HOME_JOINTS - state.q) - cfg.settle_kd * state.qd
-            tau = tau + pd * settling[:, None]
+            tau = tau + pd * self._holding[:, None]
         return np.clip(tau, -go1.TORQUE_LIMITS, go1.TORQUE_LIMITS)
