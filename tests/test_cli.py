@@ -61,6 +61,7 @@ def test_res_dyn_run_plots_the_residual(tmp_path, capsys):
         (["export", "--policy", "/nope.pt"], "/nope.pt"),
         (["eval", "--controllers", "res-all:magic"], "magic"),
         (["eval", "--controllers", "res-all:analytic:oracle"], "oracle"),
+        (["eval", "--jobs", "0"], "--jobs 0"),
         (["train", "--critic-warmup", "-2"], "-2"),
         (["train", "--curriculum-start", "1.5"], "1.5"),
     ],

@@ -41,3 +41,16 @@ def test_factor_rows_rebuild_the_eval_set():
     assert one.world.friction == eps[0].world.friction and one.init_dz == 0.0
     with pytest.raises(ValueError, match="factor 'wind' is not known"):
         with_factors(eps[0], ("wind",))
+
+
+def test_eval_jobs_do_not_change_results(tmp_path):
+    from resloco.experiments.evaluate import evaluate
+
+    kw = dict(controllers=("vanilla-mpc",), n=2, batch=1, duration=1.2)
+    one = evaluate(out=str(tmp_path / "a"), jobs=1, **kw)["vanilla-mpc"]
+    two = evaluate(out=str(tmp_path / "b"), jobs=2, **kw)["vanilla-mpc"]
+    strip = lambda r: [{k: v for k, v in s.items() if k not in ("realtime_factor", "mpc_solve_ms", "mpc_build_ms")}  # noqa: E731
+                       for s in r["episodes"]]
+    assert strip(one) == strip(two)
+    assert len(one["episodes"]) == 2 and set(one["success_by_abs_vx"]) == {"0-0.7", "0.7-1.2", "1.2-inf"}
+    assert (tmp_path / "b" / "eval.md").read_text().count("vanilla-mpc") == 2

@@ -92,6 +92,7 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=1000)
     e.add_argument("--policy", default=None)
     e.add_argument("--out", default="runs/eval")
+    e.add_argument("--jobs", type=int, default=1, help="processes (the results do not depend on it)")
 
     t = sub.add_parser("train", help="train the residual footstep policy with PPO (rsl-rl-lib)")
     t.add_argument("--out", default="runs/train")
@@ -270,7 +271,10 @@ def cmd_eval(a) -> int:
         parse_variant(n)
     if a.episodes < 1:
         raise ValueError(f"--episodes {a.episodes} must be >= 1")
-    evaluate(names, out=a.out, seed=a.seed, n=a.episodes, policy=a.policy, rd_checkpoint=a.rd_checkpoint)
+    if a.jobs < 1:
+        raise ValueError(f"--jobs {a.jobs} must be >= 1")
+    evaluate(names, out=a.out, seed=a.seed, n=a.episodes, policy=a.policy, rd_checkpoint=a.rd_checkpoint,
+             jobs=a.jobs)
     return 0
 
 

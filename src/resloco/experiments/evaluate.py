@@ -43,31 +43,73 @@ def parse_variant(spec: str) -> tuple[str, str, str]:
     return name, rd, est
 
 
+SPEED_BANDS = ((0.0, 0.7), (0.7, 1.2), (1.2, float("inf")))
+"""|v_x| command bands (m/s) of the per-speed success table: the trot's reach ends near 1.2-1.4 m/s."""
+
+
+def _run_batch(task) -> list[dict]:
+    """One (variant, slice of the set) job; a module-level function so a process pool can run it."""
+    (name, rd, est), eps, policy, rd_checkpoint, progress = task
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover
+        pass
+    rs = run_episodes(eps, controller=name, record=True, progress=progress, policy=policy, rd=rd, estimator=est,
+                      rd_checkpoint=rd_checkpoint)
+    return [r["summary"] for r in rs]
+
+
 def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-all"), out: str = "runs/eval", seed: int = 1000,
-             n: int = 200, batch: int = 50, policy: str | None = None, rd_checkpoint: str | None = None) -> dict:
-    """Each entry of ``controllers`` is a variant "controller[:rd[:estimator]]"."""
+             n: int = 200, batch: int = 50, policy: str | None = None, rd_checkpoint: str | None = None,
+             jobs: int = 1, duration: float = 10.0) -> dict:
+    """Each entry of ``controllers`` is a variant "controller[:rd[:estimator]]". The set is cut into
+    batches of ``batch`` episodes; ``jobs`` > 1 runs the (variant, batch) pieces in that many processes.
+    The pieces are the same either way, so the results do not depend on ``jobs``."""
+    if jobs < 1:
+        raise ValueError(f"jobs {jobs} must be >= 1")
     variants = [parse_variant(c) for c in controllers]
     os.makedirs(out, exist_ok=True)
-    eps = eval_set(seed, n)
+    eps = eval_set(seed, n, duration)
+    tasks = [(v, eps[i:i + batch], policy, rd_checkpoint, jobs == 1) for v in variants for i in range(0, n, batch)]
+    if jobs == 1:
+        parts = [_run_batch(t) for t in tasks]
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+            parts = list(pool.map(_run_batch, tasks))
+    per_variant = len(range(0, n, batch))
     result = {}
-    for spec, (name, rd, est) in zip(controllers, variants):
-        summaries = []
-        for i in range(0, n, batch):
-            rs = run_episodes(eps[i:i + batch], controller=name, record=True, progress=True, policy=policy,
-                              rd=rd, estimator=est, rd_checkpoint=rd_checkpoint)
-            summaries += [r["summary"] for r in rs]
+    for k, spec in enumerate(controllers):
+        summaries = [s for part in parts[k * per_variant:(k + 1) * per_variant] for s in part]
         ev = [s["rms_vel_error"] for s in summaries if s["rms_vel_error"] is not None]
-        result[spec] = {"success_rate": float(np.mean([s["success"] for s in summaries])),
+        vx = np.array([abs(e.cmd[0]) for e in eps])
+        ok = np.array([s["success"] for s in summaries])
+        bands = {f"{lo:g}-{hi:g}": (float(ok[(vx >= lo) & (vx < hi)].mean()) if ((vx >= lo) & (vx < hi)).any()
+                                    else None) for lo, hi in SPEED_BANDS}
+        result[spec] = {"success_rate": float(ok.mean()),
                         "rms_vel_error_mean": float(np.mean(ev)) if ev else None,
                         "rms_vel_error_median": float(np.median(ev)) if ev else None,
+                        "success_by_abs_vx": bands,
                         "episodes": summaries}
     write_json(os.path.join(out, "eval.json"), result)
-    lines = [f"Held-out set: {n} episodes (seed {seed}) of 10 s drawn from Table I.", "",
+    f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+    pct = lambda v: "-" if v is None else f"{100 * v:.0f} %"  # noqa: E731
+    vx = np.array([abs(e.cmd[0]) for e in eps])
+    counts = [int(((vx >= lo) & (vx < hi)).sum()) for lo, hi in SPEED_BANDS]
+    lines = [f"Held-out set: {n} episodes (seed {seed}) of {duration:g} s drawn from Table I.", "",
              "| controller | success rate | mean rms_vel_error | median rms_vel_error |", "| --- | --- | --- | --- |"]
     for name, r in result.items():
-        f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
         lines.append(f"| {name} | {100 * r['success_rate']:.1f} % | {f(r['rms_vel_error_mean'])} | "
                      f"{f(r['rms_vel_error_median'])} |")
+    heads = [f"|v_x| {lo:g}-{hi:g} m/s ({c})".replace("-inf", "+") for (lo, hi), c in zip(SPEED_BANDS, counts)]
+    lines += ["", "Success by commanded |v_x| (episodes in each band in brackets):", "",
+              "| controller | " + " | ".join(heads) + " |", "| --- |" + " --- |" * len(heads)]
+    for name, r in result.items():
+        lines.append(f"| {name} | " + " | ".join(pct(v) for v in r["success_by_abs_vx"].values()) + " |")
     md = "\n".join(lines) + "\n"
     with open(os.path.join(out, "eval.md"), "w") as fh:
         fh.write(md)
