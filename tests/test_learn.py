@@ -1,6 +1,7 @@
 """Training-environment contract, a smoke PPO run, and the checkpoint / resume round trip."""
 
 import csv
+import json
 import os
 from dataclasses import replace
 
@@ -70,6 +71,19 @@ def test_smoke_training_checkpoint_and_resume(tmp_path, workers):
     assert os.path.exists(os.path.join(out, "curve.png"))
     changed = any(not torch.equal(w0[k], ck2["actor_state_dict"][k]) for k in w0)
     assert changed  # PPO really updated the policy
+    # where the time went (resloco bench train): every worker stepped, and the parts add up
+    from resloco.benchmarks import time_breakdown
+
+    with open(os.path.join(out, "timing.json")) as f:
+        timing = json.load(f)
+    assert len(timing["workers"]) == workers
+    for w in timing["workers"]:
+        assert w["steps"] == 2 * 8 and w["physics_s"] > 0 and w["qp_solver_s"] > 0
+        assert w["physics_s"] + w["controller_s"] + w["reset_s"] <= w["step_s"] <= w["wall_s"]
+        assert w["qp_solver_s"] <= w["mpc_s"] <= w["controller_s"]
+    shares = time_breakdown(timing)
+    assert all(0.0 <= v <= 1.0 for v in shares.values()), shares
+    assert 0.99 < sum(v for k, v in shares.items() if not k.startswith("main")) < 1.01
     with pytest.raises(ValueError, match="resume"):
         train(cfg, str(tmp_path / "empty"), resume=True, progress=False)
 

@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import copy
+import json
 import os
 import platform
 import time
@@ -163,6 +164,8 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
 
         with open(os.path.join(tmp, "curve.csv")) as f:
             rows = list(csv.DictReader(f))
+        with open(os.path.join(tmp, "timing.json")) as f:
+            timing = json.load(f)
     per_it = [float(r["steps_per_s"]) for r in rows]
     steady = per_it[1:] if len(per_it) > 1 else per_it
     return {
@@ -175,4 +178,30 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
         "num_envs": num_envs, "workers": workers, "steps_per_env": steps_per_env,
         "terrain_mix": {k: kinds.count(k) for k in set(kinds)},
         "wall_s_including_start_up": float(wall),
+        "where_the_time_goes": time_breakdown(timing),
     }
+
+
+def time_breakdown(timing: dict) -> dict:
+    """Shares of the workers' wall time (summed over workers, from their first step to the end) spent in
+    each part of an env step, and the idle rest (waiting for the policy, the PPO update and the slower
+    worker); and the share of the main process's wall time spent in the PPO update."""
+    ws = timing["workers"]
+    wall = sum(w["wall_s"] for w in ws)
+    tot = lambda k: sum(w[k] for w in ws)  # noqa: E731
+    parts = {
+        "physics (mj_step)": tot("physics_s"),
+        "MPC: QP solver (daqp)": tot("qp_solver_s"),
+        "MPC: condensing and QP build": tot("mpc_s") - tot("qp_solver_s"),
+        "1 kHz control chain (state, gait, footholds, swing, stance, residual)": tot("controller_s") - tot("mpc_s"),
+        "resets (episode draws, world rebuilds, settling set-up)": tot("reset_s"),
+        "rest of the env step (observation, reward, fall test, dataset)":
+            tot("step_s") - tot("physics_s") - tot("controller_s") - tot("reset_s"),
+    }
+    out = {k: float(v / wall) for k, v in parts.items()} if wall > 0 else {}
+    if wall > 0:
+        out["idle (waiting for the policy, the update or the other worker)"] = float(1.0 - tot("step_s") / wall)
+    main = timing.get("main", {})
+    if main.get("wall_s"):
+        out["main process: PPO update share of its wall time"] = float(main["update_s"] / main["wall_s"])
+    return out

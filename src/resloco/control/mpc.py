@@ -83,6 +83,10 @@ class MPCStats:
 
     solves: int = 0
     failures: int = 0
+    call_s: float = 0.0
+    """Total wall time inside :meth:`ConvexMPC.solve` (s), build and solver together."""
+    solver_s: float = 0.0
+    """Total wall time inside the QP solver calls (s)."""
     keep: int = 200_000
     build_s: deque = field(default_factory=deque)
     solve_s: deque = field(default_factory=deque)
@@ -266,6 +270,7 @@ class ConvexMPC:
             t2 = time.perf_counter()
             u, ok, lam_new = qp.solve(cfg.solver, Hqp, fqp, A, lb, ub, lA, uA, warm)
             t3 = time.perf_counter()
+            self.stats.solver_s += t3 - t2
             self.stats.record(build_s + (t2 - t1), t3 - t2)
             if not ok or not np.all(np.isfinite(u)):
                 self.stats.failures += 1
@@ -281,4 +286,5 @@ class ConvexMPC:
             u0[first_legs] = u.reshape(nf, 3)[first_rows]
             out[n] = u0
         self.last_u = out
+        self.stats.call_s += time.perf_counter() - t0
         return out

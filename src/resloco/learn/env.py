@@ -19,6 +19,7 @@ below half the nominal height). Time-outs (episode length, or leaving the terrai
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -119,6 +120,9 @@ class ResidualFootstepEnv(VecEnv):
 
             self.dataset = DatasetWriter(cfg.dataset_dir, cfg.writer_id, cfg.dataset_chunk, cfg.dataset_max_samples)
         self._f_prev = np.zeros((N, 12))
+        self.timing = {"steps": 0, "step_s": 0.0, "physics_s": 0.0, "controller_s": 0.0, "reset_s": 0.0}
+        """Accumulated wall time of :meth:`step` and its parts (the MPC's own share is in
+        ``ctl.mpc.stats``); read by ``resloco bench train``."""
         self.reset_envs(np.ones(N, dtype=bool))
 
     # -------------------------------------------------------------- randomisation
@@ -194,9 +198,16 @@ class ResidualFootstepEnv(VecEnv):
         dp, dphi = scale_action(actions.detach().cpu().numpy().astype(float), self.cfg.dp_scale, self.cfg.dphi_scale)
         self.ctl.set_footstep_residual(dp, dphi)
         cmd = self.cmd_now = self._command()
+        clock = time.perf_counter
+        t_start = clock()
+        t_ctl = t_sim = 0.0
         for _ in range(self.decimation):
+            t0 = clock()
             tau = self.ctl.step(self._state(), cmd)
+            t1 = clock()
             self.sim.step(tau)
+            t_ctl += t1 - t0
+            t_sim += clock() - t1
         self.tau = tau
         st = self._state()
         f_hat = self.ctl.rd.value()
@@ -215,10 +226,17 @@ class ResidualFootstepEnv(VecEnv):
         self.obs_builder.push(self.sim.qpos[:, 7:], self.sim.qvel[:, 6:])
         extras = {"time_outs": torch.from_numpy(timeout & ~failed),
                   "log": {"/failure_rate": float(failed.mean()), "/vel_error": float(self._vel_err.mean())}}
+        t_reset = clock()
         if done.any():
             self.reset_envs(done)
         else:
             self._compute_obs()
+        tm = self.timing
+        tm["steps"] += 1
+        tm["physics_s"] += t_sim
+        tm["controller_s"] += t_ctl
+        tm["reset_s"] += clock() - t_reset if done.any() else 0.0
+        tm["step_s"] += clock() - t_start
         return (self.get_observations(), torch.from_numpy(reward.astype(np.float32)),
                 torch.from_numpy(done), extras)
 
@@ -247,6 +265,11 @@ class ResidualFootstepEnv(VecEnv):
         r = (self.cfg.r_alive + self.cfg.c_state * np.linalg.norm(self._w * e, axis=1)
              + self.cfg.c_torque * np.linalg.norm(self.tau, axis=1))
         return np.where(failed, self.cfg.r_fail, r)
+
+    def timing_summary(self) -> dict:
+        """The accumulated step times with the MPC's share split out (s)."""
+        st = self.ctl.mpc.stats
+        return {**self.timing, "mpc_s": st.call_s, "qp_solver_s": st.solver_s}
 
     def _compute_obs(self) -> None:
         self.obs[:] = self.obs_builder.build(self._command(), self._state(), self.ctl, self.tau)

@@ -221,6 +221,7 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
 
         bar = tqdm(total=cfg.iterations, initial=start, desc="PPO", unit="it")
     t0 = time.time()
+    update_total = 0.0
     try:
         for it in range(start, cfg.iterations):
             t_it = time.time()
@@ -230,8 +231,9 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
             hazard = stats.pop("falls_per_step") * cfg.env.episode_length
             rows.append({"iteration": it, "policy_steps": (it + 1) * steps_per_it,
                          "steps_per_s": steps_per_it / dt, **stats, "fall_hazard": hazard, "level": level,
-                         "update_s": losses.pop("update_s"),
-                         **{f"loss_{k}": float(v) for k, v in losses.items()}})
+                         "update_s": losses["update_s"],
+                         **{f"loss_{k}": float(v) for k, v in losses.items() if k != "update_s"}})
+            update_total += losses["update_s"]
             if writer is not None:
                 for k, v in rows[-1].items():
                     if k != "iteration":
@@ -250,6 +252,13 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
     finally:
         if bar is not None:
             bar.close()
+        try:  # where the time went, for `resloco bench train`
+            tm = env.env.timing_summary()
+            write_json(os.path.join(out, "timing.json"), {
+                "workers": tm if isinstance(tm, list) else [{**tm, "wall_s": time.time() - t0}],
+                "main": {"wall_s": time.time() - t0, "update_s": update_total}})
+        except Exception:  # noqa: BLE001 - a report, never a reason to lose the run's files
+            pass
         if hasattr(env.env, "close"):
             env.env.close()
         elif getattr(env.env, "dataset", None) is not None:

@@ -7,6 +7,7 @@ process only concatenates numpy arrays (and runs the PPO update while the worker
 from __future__ import annotations
 
 import multiprocessing as mp
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -25,14 +26,20 @@ def _worker(conn, cfg: EnvConfig) -> None:
     torch.set_num_threads(1)
     env = ResidualFootstepEnv(cfg)
     conn.send(env.obs.copy())
+    first_step = None
     while True:
         cmd, arg = conn.recv()
         if cmd == "step":
+            if first_step is None:
+                first_step = time.perf_counter()
             obs, rew, done, extras = env.step(torch.from_numpy(arg))
             conn.send((obs["policy"].numpy(), rew.numpy(), done.numpy(), extras["time_outs"].numpy(),
                        {k: float(v) for k, v in extras["log"].items()}))
         elif cmd == "level":
             env.set_level(arg)
+        elif cmd == "timing":
+            alive = 0.0 if first_step is None else time.perf_counter() - first_step
+            conn.send({**env.timing_summary(), "wall_s": alive})
         elif cmd == "close":
             if env.dataset is not None:
                 env.dataset.flush()
@@ -92,6 +99,13 @@ class ParallelEnv(VecEnv):
         for c in self.conns:
             c.send(("level", float(level)))
         self.level = float(level)
+
+    def timing_summary(self) -> list[dict]:
+        """Per worker: its accumulated step times (``ResidualFootstepEnv.timing_summary``) and the wall
+        time since its first step, so busy = step_s / wall_s."""
+        for c in self.conns:
+            c.send(("timing", None))
+        return [c.recv() for c in self.conns]
 
     def close(self) -> None:
         for c in self.conns:
