@@ -66,9 +66,12 @@ def _parser() -> argparse.ArgumentParser:
     x = sub.add_parser("experiment",
                        help="named, seeded experiments: nominal | robustness | sweep | rd-compare | factors")
     x.add_argument("name", help="nominal | robustness | sweep | rd-compare | factors")
-    x.add_argument("--controllers", default="vanilla-mpc,res-dyn", help="factors: comma-separated controllers")
+    x.add_argument("--controllers", default=None,
+                   help="factors (default vanilla-mpc,res-dyn) and robustness (default vanilla-mpc,res-dyn,res-all): "
+                        "comma-separated controller[:rd[:estimator]], e.g. res-all:learned:kf")
     x.add_argument("--episodes", type=int, default=50, help="factors: held-out episodes")
-    x.add_argument("--rd-checkpoint", default=None, help="rd-compare: π_RD checkpoint (default: the shipped one)")
+    x.add_argument("--rd-checkpoint", default=None,
+                   help="rd-compare, robustness: π_RD checkpoint (default: the shipped one)")
     x.add_argument("--estimator", default="kf", help="rd-compare: state fed to π_RD: kf | ground-truth")
     x.add_argument("--payload", type=float, default=6.0, help="robustness: payload mass (kg)")
     x.add_argument("--push-force", type=float, default=60.0, help="robustness: push force (N)")
@@ -209,8 +212,13 @@ def cmd_experiment(a) -> int:
 
         if not 0 <= a.payload <= 20:
             raise ValueError(f"--payload {a.payload} out of range; allowed: 0 to 20 kg")
-        robustness_experiment(out, scenario=RobustnessScenario(payload_mass=a.payload, push_force=a.push_force),
-                              policy=a.policy)
+        from resloco.experiments.evaluate import parse_variant
+
+        names = None if a.controllers is None else [c.strip() for c in a.controllers.split(",") if c.strip()]
+        for c in names or ():
+            parse_variant(c)
+        robustness_experiment(out, controllers=names, policy=a.policy, rd_checkpoint=a.rd_checkpoint,
+                              scenario=RobustnessScenario(payload_mass=a.payload, push_force=a.push_force))
     elif a.name == "rd-compare":
         from resloco.experiments.episode import check_estimator
         from resloco.experiments.robustness import rd_compare_experiment
@@ -221,7 +229,7 @@ def cmd_experiment(a) -> int:
         from resloco.controllers import check_controller
         from resloco.experiments.factors import factors_experiment
 
-        names = [c for c in a.controllers.split(",") if c]
+        names = [c for c in (a.controllers or "vanilla-mpc,res-dyn").split(",") if c]
         for c in names:
             check_controller(c)
         if a.episodes < 1:

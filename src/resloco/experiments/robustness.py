@@ -73,20 +73,25 @@ def default_controllers() -> tuple[str, ...]:
 
 def robustness_experiment(out: str = "runs/robustness", controllers=None,
                           scenario: RobustnessScenario = RobustnessScenario(), policy: str | None = None,
-                          progress: bool = True) -> dict:
+                          progress: bool = True, rd_checkpoint: str | None = None) -> dict:
+    """Each controller is a variant "controller[:rd[:estimator]]" as in ``resloco eval``."""
+    from resloco.experiments.evaluate import parse_variant
+
     controllers = default_controllers() if controllers is None else tuple(controllers)
+    variants = [parse_variant(c) for c in controllers]
     os.makedirs(out, exist_ok=True)
     ep = EpisodeConfig(world=scenario.world(), cmd=(0.0, 0.0, 0.0), duration=scenario.duration)
     rows, traces = {}, {}
-    for name in controllers:
-        res = run_episodes([ep], controller=name, progress=progress, policy=policy)[0]
+    for name, (ctl, rd, est) in zip(controllers, variants):
+        res = run_episodes([ep], controller=ctl, progress=progress, policy=policy, rd=rd, estimator=est,
+                           rd_checkpoint=rd_checkpoint)[0]
         tr, s = res["trace"], res["summary"]
         rows[name] = {"phases": phase_table(tr, s, scenario), "summary": s,
                       "pitch_rms_B": _rms(tr, "rpy", 1, *scenario.phases()["B"]),
                       "height_err_B": _height_err(tr, *scenario.phases()["B"]),
                       "drift_B": _drift(tr, *scenario.phases()["B"])}
         traces[name] = tr
-        np.savez_compressed(os.path.join(out, f"trace_{name}.npz"), **tr)
+        np.savez_compressed(os.path.join(out, f"trace_{name.replace(':', '_')}.npz"), **tr)
     write_json(os.path.join(out, "robustness.json"), {"scenario": scenario, "rows": rows})
     md = _table_md(rows, scenario)
     with open(os.path.join(out, "table2.md"), "w") as f:
