@@ -137,20 +137,27 @@ def test_critic_warmup_keeps_the_actor_then_releases_it(tmp_path):
 
 def test_dataset_is_collected_in_chunks(tmp_path):
     from resloco.learn.dataset import OBS_RD_DIM, dataset_size, load_dataset
+    from resloco.residual.learned import ACC_SLOT, F_SLOT
 
     root = str(tmp_path / "ds")
     env = ResidualFootstepEnv(EnvConfig(num_envs=2, seed=0, ranges=FLAT, dataset_dir=root, dataset_chunk=10))
-    for _ in range(12):
+    for _ in range(40):
         env.step(torch.zeros(2, NUM_ACTIONS))
     env.dataset.flush()
     n, nbytes = dataset_size(root)
-    assert n == 24 and nbytes > 0
+    assert n == 80 and nbytes > 0
     ds = load_dataset(root)
-    assert ds["obs_rd"].shape == (24, OBS_RD_DIM) and ds["label"].shape == (24, 12)
+    assert ds["obs_rd"].shape == (80, OBS_RD_DIM) and ds["label"].shape == (80, 12)
     assert np.isfinite(ds["obs_rd"]).all()
     # the previous filtered residual in o_RD is the label of the previous tick of the same env
     env0 = ds["episode"] == ds["episode"][0]
-    np.testing.assert_allclose(ds["obs_rd"][env0][1:, 42:54], ds["label"][env0][:-1], atol=1e-6)
+    np.testing.assert_allclose(ds["obs_rd"][env0][1:, F_SLOT], ds["label"][env0][:-1], atol=1e-6)
+    # the filtered accelerometer: about 0 in the drop at the spawn (free fall), then +g along the trunk's z
+    # once the robot has landed
+    acc = ds["obs_rd"][:, ACC_SLOT]
+    assert np.all(acc[ds["tick"] == 0, 2] < 5.0)
+    landed = ds["tick"] >= 25
+    assert np.all(np.abs(acc[landed, 2] - 9.81) < 2.0) and np.all(np.abs(acc[landed, :2]) < 2.0), acc[landed]
 
 
 def test_deployed_policy_matches_the_trained_actor(tmp_path):
@@ -194,3 +201,20 @@ def test_curve_keeps_rows_written_before_a_column_was_added(tmp_path):
     _write_curve(path, [{"iteration": 0, "mean_return": 1.0}, {"iteration": 1, "mean_return": 2.0, "update_s": 3.0}])
     rows = _read_curve(path)
     assert [r["iteration"] for r in rows] == ["0", "1"] and rows[0]["update_s"] == "" and rows[1]["update_s"] == "3.0"
+
+
+def test_payload_position_is_drawn_per_episode_within_its_range():
+    env = ResidualFootstepEnv(EnvConfig(num_envs=4, seed=3, ranges=FLAT, level=1.0))
+    pos = []
+    for i, w in enumerate(env.sim.worlds):
+        p = w.model.body_pos[w.payload_id]
+        np.testing.assert_allclose(p, env._payload_pos[i])
+        assert abs(p[0]) <= 0.25 and abs(p[1]) <= 0.10 and p[2] == 0.05
+        pos.append(tuple(p))
+    assert len(set(pos)) == 4  # not all at the centre
+    env.reset_envs(np.array([True, False, False, False]))
+    w = env.sim.worlds[0]
+    np.testing.assert_allclose(w.model.body_pos[w.payload_id], env._payload_pos[0])
+    assert tuple(w.model.body_pos[w.payload_id]) != pos[0]  # a fresh draw for the new episode
+    centre = ResidualFootstepEnv(EnvConfig(num_envs=2, seed=3, ranges=FLAT, level=1.0, payload_pos_range=(0.0, 0.0)))
+    assert all(tuple(w.model.body_pos[w.payload_id]) == (0.0, 0.0, 0.05) for w in centre.sim.worlds)

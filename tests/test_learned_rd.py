@@ -42,7 +42,7 @@ def _synthetic_dataset(root: str, episodes: int = 120, ticks: int = 60, seed: in
         tau = np.zeros(12)
         for k in range(ticks):
             tau = 0.8 * tau + 0.6 * rng.standard_normal(12)
-            obs = np.r_[rng.standard_normal(30) * 0.3, tau, f_prev]
+            obs = np.r_[rng.standard_normal(OBS_RD_DIM - 24) * 0.3, tau, f_prev]
             f = A @ tau + 0.3 * f_prev
             w.add(obs[None], f[None], np.array([e]), np.array([k]))
             f_prev = f
@@ -107,7 +107,7 @@ def test_learned_module_feeds_back_its_output(tmp_path):
     rd.reset()
     st = RobotState(p_w=np.zeros((2, 3)), R_wb=np.tile(np.eye(3), (2, 1, 1)), rpy=np.zeros((2, 3)),
                     v_w=np.zeros((2, 3)), omega_b=np.zeros((2, 3)), q=np.zeros((2, 12)), qd=np.zeros((2, 12)),
-                    leg_bias=np.zeros((2, 12)))
+                    leg_bias=np.zeros((2, 12)), acc_b=np.tile([0.0, 0.0, 9.81], (2, 1)))
     rd.observe(None, None, None, st)  # tick 0: evaluates with f̂_prev = 0 and a history of copies
     f0 = rd.value()
     np.testing.assert_allclose(rd.hist[:, 0], rd.hist[:, 1])

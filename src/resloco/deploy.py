@@ -4,7 +4,7 @@ and a loader that runs them back with onnxruntime. The interface is documented i
 - ``pi_rf.onnx``: input ``obs`` (N, 113) float32, the π_RF observation; outputs ``dp_res`` (N, 12) m, the
   foothold residuals (leg-major FL, FR, RL, RR; x, y, z in the yaw-aligned frame) and ``dphi_res`` (N, 4),
   the phase residuals added at the next MPC tick. Bounds and scaling are inside the graph.
-- ``pi_rd.onnx``: input ``o_rd`` (N, (h + 1)·54) float32, the o_RD frames newest first; output ``f_res``
+- ``pi_rd.onnx``: input ``o_rd`` (N, (h + 1)·57) float32, the o_RD frames newest first; output ``f_res``
   (N, 12), the residual of the SRBM state derivative fed to the MPC.
 """
 

@@ -23,6 +23,9 @@ class RobotState:
     q: np.ndarray
     qd: np.ndarray
     leg_bias: np.ndarray
+    acc_b: np.ndarray | None = None
+    """(N, 3) the accelerometer's specific force (trunk frame, m/s²) low-passed at 10 Hz
+    (:class:`resloco.residual.learned.AccelerometerFilter`); only π_RD reads it, None elsewhere."""
 
     @classmethod
     def from_mujoco(cls, qpos: np.ndarray, qvel: np.ndarray, leg_bias: np.ndarray) -> RobotState:

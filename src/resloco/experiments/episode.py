@@ -60,9 +60,15 @@ class Estimator:
     """Ground truth, or the estimator a real Go1 could run: IMU orientation and gyro, the momentum-
     observer contact detector (fused with the gait plan), and the linear KF for position and velocity."""
 
-    def __init__(self, kind: str, sim: BatchSim, gait):
+    def __init__(self, kind: str, sim: BatchSim, gait, accelerometer: bool = False):
+        """``accelerometer``: also attach the filtered accelerometer (``RobotState.acc_b``, for π_RD)."""
         self.kind = check_estimator(kind)
         self.sim, self.gait = sim, gait
+        self.acc = None
+        if accelerometer:
+            from resloco.residual.learned import AccelerometerFilter
+
+            self.acc = AccelerometerFilter(sim.num_envs, sim.dt)
         self.kf = self.detector = None
         self.contact = np.ones((sim.num_envs, 4), dtype=bool)
         if kind == "kf":
@@ -77,6 +83,8 @@ class Estimator:
         return RobotState.from_mujoco(s.qpos, s.qvel, s.leg_bias)
 
     def reset(self) -> None:
+        if self.acc is not None:
+            self.acc.reset(self.sim.imu[:, 0:3])
         if self.kf is not None:
             st = self.truth()
             feet = st.p_w[:, None] + np.einsum("nij,nlj->nli", st.R_wb, go1.foot_position_b(st.q.reshape(-1, 4, 3)))
@@ -84,8 +92,12 @@ class Estimator:
             self.detector.reset()
 
     def state(self) -> RobotState:
+        """The state the controller sees; call once per 1 kHz tick (the accelerometer filter steps here)."""
+        acc_f = None if self.acc is None else self.acc.update(self.sim.imu[:, 0:3]).copy()
         if self.kf is None:
-            return self.truth()
+            st = self.truth()
+            st.acc_b = acc_f
+            return st
         s = self.sim
         R = matrix_from_quat(s.imu[:, 9:13])
         gyro, acc = s.imu[:, 3:6], s.imu[:, 0:3]
@@ -93,7 +105,7 @@ class Estimator:
         self.contact, _ = self.detector.update(q, qd, s.tau, R, planned_contact=self.gait.stance, acc_b=acc)
         p, v = self.kf.update(R, gyro, acc, q, qd, self.detector.contact_prob)
         return RobotState(p_w=p.copy(), R_wb=R, rpy=rpy_from_matrix(R), v_w=v.copy(), omega_b=gyro.copy(),
-                          q=q.copy(), qd=qd.copy(), leg_bias=s.leg_bias.copy())
+                          q=q.copy(), qd=qd.copy(), leg_bias=s.leg_bias.copy(), acc_b=acc_f)
 
 
 def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
@@ -112,9 +124,9 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
     pol = ctl.footstep_policy
     shadow = hasattr(ctl.rd, "shadow_value")
     measured = getattr(ctl.rd, "source", None) == "measured"
-    est = Estimator(estimator, sim, ctl.gait)
+    est = Estimator(estimator, sim, ctl.gait, accelerometer=getattr(ctl.rd, "needs_accelerometer", False))
     est.reset()
-    ctl.reset(est.state() if estimator == "ground-truth" else est.truth())
+    ctl.reset(est.truth())
     cmd_full = np.array([e.cmd for e in episodes], dtype=float)
     dur = np.array([e.duration for e in episodes])
     ramp = np.array([max(e.cmd_ramp, 1e-6) for e in episodes])

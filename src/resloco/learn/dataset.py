@@ -1,7 +1,8 @@
 """Chunked on-disk store of residual-dynamics samples collected while π_RF trains (paper III.D).
 
-Each sample at a 100 Hz control tick k: o_RD = [φ (3), ω_b (3), θ (12), θ̇ (12), τ (12), f̂_{k−1} (12)] ∈ R⁵⁴
-(proprioception + the previous filtered residual) and the label f̂_k (12), with the episode id and the tick
+Each sample at a 100 Hz control tick k: o_RD = [φ (3), ω_b (3), θ (12), θ̇ (12), τ (12), a_b (3), f̂_{k−1} (12)]
+∈ R⁵⁷ (proprioception, the filtered accelerometer and the previous filtered residual; see
+:mod:`resloco.residual.learned`) and the label f̂_k (12), with the episode id and the tick
 within the episode, so a history window and a split by episode can be rebuilt. Chunks are ``.npz`` files
 written atomically (``chunk_<writer>_<n>.npz``); a crash loses at most the unwritten buffer.
 """
@@ -14,7 +15,7 @@ import os
 import numpy as np
 
 from resloco.experiments.report import atomic_write
-from resloco.residual.learned import OBS_RD_DIM  # noqa: F401  (re-exported: the dataset's o_RD width)
+from resloco.residual.learned import OBS_RD_DIM  # re-exported: the dataset's o_RD width
 
 
 class DatasetWriter:
@@ -61,6 +62,10 @@ def load_dataset(root: str) -> dict[str, np.ndarray]:
     if not paths:
         raise ValueError(f"no dataset chunks under {root}")
     parts = [dict(np.load(p)) for p in paths]
+    width = parts[0]["obs_rd"].shape[1]
+    if width != OBS_RD_DIM:
+        raise ValueError(f"dataset {root!r} has {width}-wide o_RD frames; this version needs {OBS_RD_DIM} "
+                         f"(the 54-wide datasets predate the accelerometer in o_RD: collect a new one)")
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 

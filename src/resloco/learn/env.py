@@ -30,7 +30,7 @@ from resloco.control.controller import ControllerConfig
 from resloco.control.state import RobotState
 from resloco.controllers import make_controller
 from resloco.planning.footstep import yaw_rotation
-from resloco.residual.learned import build_frame
+from resloco.residual.learned import AccelerometerFilter, build_frame
 from resloco.sim.batch import BatchSim
 from resloco.sim.randomize import RandomizationRanges, episode_rng, sample_episode
 from resloco.sim.world import World, WorldConfig
@@ -81,6 +81,11 @@ class EnvConfig:
     """Largest push (N, horizontal, random direction) at curriculum level 1; scaled by the level."""
     push_duration: tuple[float, float] = (0.1, 0.3)
     """Range of a push's duration (s)."""
+    payload_pos_range: tuple[float, float] = (0.25, 0.10)
+    """Half-ranges (m) of the payload's x, y position in the trunk frame (z = 0.05), uniform, scaled by the
+    curriculum level; an addition to Table I, whose payload sits at the trunk centre: the robustness
+    scenario puts 6 kg on the head (x = 0.25), and π_RD cannot learn a pitch residual it never saw.
+    (0, 0) keeps the centre."""
     dataset_dir: str | None = None
     """Collect residual-dynamics samples (o_RD, f̂) here while training; None disables."""
     dataset_max_samples: int | None = None
@@ -104,7 +109,9 @@ class ResidualFootstepEnv(VecEnv):
         self._episode_count = np.zeros(N, dtype=np.int64)
         self.set_level(cfg.level)
         self._params = [self._sample(i) for i in range(N)]
-        self.sim = BatchSim([self._world_config(p) for p in self._params])
+        self._payload_pos = [self._draw_payload_pos(i) for i in range(N)]
+        self.sim = BatchSim([self._world_config(p, i) for i, p in enumerate(self._params)],
+                            imu_every_step=cfg.dataset_dir is not None)
         self.ctl = make_controller("res-dyn", N, cfg.controller)
         self.decimation = cfg.controller.decimation
         self.cmd = np.zeros((N, 3))
@@ -120,6 +127,7 @@ class ResidualFootstepEnv(VecEnv):
 
             self.dataset = DatasetWriter(cfg.dataset_dir, cfg.writer_id, cfg.dataset_chunk, cfg.dataset_max_samples)
         self._f_prev = np.zeros((N, 12))
+        self._acc = AccelerometerFilter(N, self.sim.dt) if self.dataset is not None else None
         self.timing = {"steps": 0, "step_s": 0.0, "physics_s": 0.0, "controller_s": 0.0, "reset_s": 0.0}
         """Accumulated wall time of :meth:`step` and its parts (the MPC's own share is in
         ``ctl.mpc.stats``); read by ``resloco bench train``."""
@@ -148,17 +156,26 @@ class ResidualFootstepEnv(VecEnv):
                             float(rng.uniform(*c.push_duration))))
         return tuple(out)
 
+    def _draw_payload_pos(self, i: int) -> tuple[float, float, float]:
+        """Payload position of env i's current episode (its own generator: the Table I draws are unchanged)."""
+        hx, hy = self.cfg.payload_pos_range
+        if hx <= 0 and hy <= 0:
+            return (0.0, 0.0, 0.05)
+        rng = episode_rng(self.cfg.seed + 224_737, int(i * 1_000_003 + self._episode_count[i]))
+        s = self.level
+        return (float(rng.uniform(-hx * s, hx * s)), float(rng.uniform(-hy * s, hy * s)), 0.05)
+
     def set_level(self, level: float) -> None:
         """Curriculum level for the episodes that start from now on."""
         self._ranges = self.cfg.ranges.scaled(float(level))
         self.level = float(level)
 
-    def _world_config(self, p) -> WorldConfig:
+    def _world_config(self, p, i: int) -> WorldConfig:
         from dataclasses import replace
 
         terrain = replace(p.terrain, size=self.cfg.terrain_size)
         return WorldConfig(terrain=terrain, friction=p.friction, payload_mass=p.payload_mass,
-                           payload_pos=(0.0, 0.0, 0.05), com_offset=tuple(p.com_offset))
+                           payload_pos=self._payload_pos[i], com_offset=tuple(p.com_offset))
 
     def reset_envs(self, mask: np.ndarray) -> None:
         idx = np.flatnonzero(mask)
@@ -166,16 +183,19 @@ class ResidualFootstepEnv(VecEnv):
             self._episode_count[i] += 1
             p = self._sample(i)
             self._params[i] = p
+            self._payload_pos[i] = self._draw_payload_pos(i)
             if self._episode_count[i] % self.cfg.rebuild_every == 0:
-                self.sim.worlds[i] = World(self._world_config(p))
+                self.sim.worlds[i] = World(self._world_config(p, i))
             else:
                 self.sim.worlds[i].randomize(friction=p.friction, payload_mass=p.payload_mass,
-                                             com_offset=tuple(p.com_offset))
+                                             com_offset=tuple(p.com_offset), payload_pos=self._payload_pos[i])
             self.cmd[i] = p.cmd
             self.sim.worlds[i].set_pushes(self._pushes(i))
         rpy = [tuple(self._params[i].init_rpy) for i in range(self.num_envs)]
         dz = [float(self._params[i].init_dz) for i in range(self.num_envs)]
         self.sim.reset(idx, rpy=rpy, dz=dz)
+        if self._acc is not None:
+            self._acc.reset(self.sim.imu[:, 0:3], mask)
         st = self._state()
         self.ctl.reset(st, mask)
         self.obs_builder.reset(self.sim.qpos[:, 7:], self.sim.qvel[:, 6:], mask)
@@ -206,6 +226,8 @@ class ResidualFootstepEnv(VecEnv):
             tau = self.ctl.step(self._state(), cmd)
             t1 = clock()
             self.sim.step(tau)
+            if self._acc is not None:
+                self._acc.update(self.sim.imu[:, 0:3])
             t_ctl += t1 - t0
             t_sim += clock() - t1
         self.tau = tau
@@ -213,6 +235,7 @@ class ResidualFootstepEnv(VecEnv):
         f_hat = self.ctl.rd.value()
         if self.dataset is not None:
             k = slice(None, None, self.cfg.dataset_env_stride)
+            st.acc_b = self._acc.y.copy()
             o_rd = build_frame(st, tau, self._f_prev)
             # episode id unique across workers and resumed runs: (env seed, env index, episode count)
             ep = ((self.cfg.seed % 1_000_000) * 10**6 + np.arange(N)) * 10**6 + self._episode_count

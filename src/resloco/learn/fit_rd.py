@@ -37,7 +37,7 @@ COMPONENTS = ("p_x", "p_y", "p_z", "roll", "pitch", "yaw", "v_x", "v_y", "v_z", 
 class FitConfig:
     dataset: str = "runs/rd_dataset"
     history: int = 4
-    """h: frames before the current one (the input is (h + 1) · 54)."""
+    """h: frames before the current one (the input is (h + 1) · 57)."""
     hidden_dims: tuple[int, ...] = (256, 128)
     epochs: int = 40
     samples_per_epoch: int = 1_000_000
@@ -91,7 +91,7 @@ def r2_rmse(pred: np.ndarray, true: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 
 
 def closed_loop_predict(net, obs: np.ndarray, ep: np.ndarray, history: int, chunk: int = 2000) -> np.ndarray:
-    """Run π_RD over whole episodes feeding back its own f̂ (as deployed). obs (n, 54) ordered by
+    """Run π_RD over whole episodes feeding back its own f̂ (as deployed). obs (n, 57) ordered by
     (episode, tick); returns the prediction for every row (n, 12)."""
     import torch
 
@@ -173,7 +173,7 @@ def fit_rd(cfg: FitConfig, out: str, resume: bool = False, progress: bool = True
     feedback = None  # (n, 12): f̂ fed back in the o_RD frames, None = the analytic labels in obs
 
     def batch(rows: np.ndarray, noisy: bool):
-        x = obs[win[rows]]  # (B, h+1, 54)
+        x = obs[win[rows]]  # (B, h+1, 57)
         if feedback is not None and noisy:
             x[..., F_SLOT] = feedback[win[rows]]
         if noisy and cfg.feedback_noise > 0:

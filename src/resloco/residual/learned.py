@@ -3,9 +3,14 @@ proprioception only, so the deployed controller needs no privileged state.
 
 Input: a history of h + 1 frames of o_RD at the 100 Hz control rate, newest first,
 
-    o_RD,k = [φ (3, rad), ω_b (3, rad/s), θ (12, rad), θ̇ (12, rad/s), τ (12, N m), f̂_{k−1} (12)] ∈ R⁵⁴,
+    o_RD,k = [φ (3, rad), ω_b (3, rad/s), θ (12, rad), θ̇ (12, rad/s), τ (12, N m), a_b (3, m/s²),
+              f̂_{k−1} (12)] ∈ R⁵⁷,
 
-where f̂_{k−1} is the module's own previous output at deployment (the analytic label while collecting).
+where f̂_{k−1} is the module's own previous output at deployment (the analytic label while collecting) and
+a_b the IMU's accelerometer (specific force, trunk frame) low-passed at ``ACC_CUTOFF`` = 10 Hz at 1 kHz, the
+label's own filter. The accelerometer is our addition to the paper's o_RD ∈ R⁵⁴: without it the linear
+rows of f̂ (an acceleration) are only inferable from joint torques and their history, and the closed-loop
+held-out R² of v̇ stayed at 0.72-0.75 (README, "Learned residual dynamics").
 Output: f̂_k ∈ R¹² in the units of the SRBM state derivative [ṗ, φ̇, v̇ (m/s²), ω̇ (rad/s²)]. The network is
 the π_RF shape ([256, 128] LeakyReLU); input and output standardisation are buffers of the module, so the
 exported ONNX graph takes raw units.
@@ -17,15 +22,49 @@ import os
 
 import numpy as np
 
-OBS_RD_DIM = 54
+OBS_RD_DIM = 57
 F_DIM = 12
 F_SLOT = slice(OBS_RD_DIM - F_DIM, OBS_RD_DIM)
 """Where f̂_{k−1} sits inside one o_RD frame."""
+ACC_SLOT = slice(OBS_RD_DIM - F_DIM - 3, OBS_RD_DIM - F_DIM)
+"""Where the filtered accelerometer sits inside one o_RD frame."""
+ACC_CUTOFF = 10.0
+"""Cutoff (Hz) of the accelerometer's first-order low-pass, run at 1 kHz (the label's linear rows' filter)."""
+
+
+class AccelerometerFilter:
+    """The accelerometer as o_RD takes it: the specific force (trunk frame, m/s²) through the IIR of
+    :class:`~resloco.residual.dynamics.LowPass` at ``ACC_CUTOFF``, updated at every 1 kHz reading. Shape
+    (N, 3). Whoever produces the state (the training env, the evaluation's estimator) owns one, so the
+    collection and the deployment filter identically."""
+
+    def __init__(self, num_envs: int, dt: float = 0.001):
+        from resloco.residual.dynamics import LowPass
+
+        self.lp = LowPass(num_envs, 3, fc=ACC_CUTOFF, fs=1.0 / dt)
+
+    @property
+    def y(self) -> np.ndarray:
+        return self.lp.y
+
+    def reset(self, acc_b: np.ndarray, mask: np.ndarray | None = None) -> None:
+        """Start from the current reading (no transient from zero)."""
+        if mask is None:
+            self.lp.y = np.array(acc_b, dtype=float, copy=True)
+        else:
+            self.lp.y[mask] = acc_b[mask]
+
+    def update(self, acc_b: np.ndarray) -> np.ndarray:
+        return self.lp(acc_b)
 
 
 def build_frame(state, tau: np.ndarray, f_prev: np.ndarray) -> np.ndarray:
-    """o_RD (N, 54) from a RobotState (estimated or true), the last joint torques and f̂_{k−1}."""
-    return np.concatenate([state.rpy, state.omega_b, state.q, state.qd, tau, f_prev], axis=1)
+    """o_RD (N, 57) from a RobotState (estimated or true) carrying the filtered accelerometer ``acc_b``,
+    the last joint torques and f̂_{k−1}."""
+    if getattr(state, "acc_b", None) is None:
+        raise ValueError("o_RD needs the filtered accelerometer: RobotState.acc_b is None "
+                         "(the state's producer must run an AccelerometerFilter)")
+    return np.concatenate([state.rpy, state.omega_b, state.q, state.qd, tau, state.acc_b, f_prev], axis=1)
 
 
 def make_net(history: int, hidden_dims=(256, 128)):
@@ -63,6 +102,10 @@ def load_net(path: str):
     if not os.path.exists(path):
         raise ValueError(f"residual-dynamics checkpoint {path!r} does not exist; train one with `resloco fit-rd`")
     ck = torch.load(path, weights_only=False, map_location="cpu")
+    width = int(ck.get("obs_rd_dim", ck["state_dict"]["in_mean"].numel() // (int(ck["history"]) + 1)))
+    if width != OBS_RD_DIM:
+        raise ValueError(f"residual-dynamics checkpoint {path!r} takes {width}-wide o_RD frames; this version "
+                         f"needs {OBS_RD_DIM} (the accelerometer was added): refit it with `resloco fit-rd`")
     net = make_net(int(ck["history"]), tuple(ck["hidden_dims"]))
     net.load_state_dict(ck["state_dict"])
     net.eval()
@@ -73,6 +116,9 @@ class LearnedResidual:
     """π_RD behind the controller's ``ResidualDynamics`` protocol. ``observe`` is called at 1 kHz; every
     ``decimation``-th call (the MPC ticks) it appends an o_RD frame built from the controller's state
     estimate and last torques and evaluates the network; ``value`` returns the latest prediction."""
+
+    needs_accelerometer = True
+    """The states it observes must carry ``acc_b`` (see :class:`AccelerometerFilter`)."""
 
     def __init__(self, checkpoint: str, num_envs: int, controller, decimation: int = 10):
         import torch
@@ -119,6 +165,7 @@ class ShadowResidual:
 
     def __init__(self, primary, shadow):
         self.primary, self.shadow = primary, shadow
+        self.needs_accelerometer = any(getattr(m, "needs_accelerometer", False) for m in (primary, shadow))
 
     def reset(self, mask=None) -> None:
         self.primary.reset(mask)

@@ -17,8 +17,11 @@ class BatchSim:
     """Shapes: qpos (N, 19), qvel (N, 18), leg_bias (N, 12) joint-space gravity + Coriolis of the legs,
     imu (N, 13) = [accelerometer (3, trunk frame), gyro (3), position (3), quat (4, wxyz)]."""
 
-    def __init__(self, configs: list[WorldConfig]):
+    def __init__(self, configs: list[WorldConfig], imu_every_step: bool = False):
+        """``imu_every_step``: copy the sensors inside the step loop (cheaper than :attr:`imu`'s own loop
+        for a caller that reads them after every step)."""
         self.worlds = [World(c) for c in configs]
+        self.imu_every_step = imu_every_step
         self.num_envs = len(self.worlds)
         self.dt = self.worlds[0].model.opt.timestep
         self.t = np.zeros(self.num_envs)
@@ -48,6 +51,7 @@ class BatchSim:
         """One physics step of every (active) world with joint torques tau (N, 12)."""
         self.tau[:] = tau
         t, qpos, qvel, bias, step = self.t, self.qpos, self.qvel, self.leg_bias, mujoco.mj_step
+        imu = self._imu if self.imu_every_step else None
         for i, w in enumerate(self.worlds):
             if active is not None and not active[i]:
                 continue
@@ -60,7 +64,9 @@ class BatchSim:
             qpos[i] = d.qpos
             qvel[i] = d.qvel
             bias[i] = d.qfrc_bias[6:]
-        self._imu_stale = True
+            if imu is not None:
+                imu[i] = d.sensordata
+        self._imu_stale = imu is None
 
     @property
     def imu(self) -> np.ndarray:

@@ -134,14 +134,17 @@ class World:
         self.data.xfrc_applied[self.trunk_id, :3] = 0.0
         self.next_event = self._next_event_after(-1.0)
 
-    def randomize(self, friction: float, payload_mass: float, com_offset=(0.0, 0.0, 0.0)) -> None:
-        """Change friction, payload mass and trunk CoM offset in place (no recompilation); takes effect
-        at the next :meth:`reset`. The terrain and the payload position are compiled in."""
+    def randomize(self, friction: float, payload_mass: float, com_offset=(0.0, 0.0, 0.0),
+                  payload_pos=None) -> None:
+        """Change friction, payload mass and position (trunk frame; None keeps it) and the trunk CoM offset
+        in place (no recompilation); takes effect at the next :meth:`reset`. The terrain is compiled in."""
         if friction <= 0:
             raise ValueError(f"friction {friction} must be > 0")
         self.model.geom_friction[self._friction_geoms, 0] = friction
         self.payload_mass = float(payload_mass)
         self.model.body_ipos[self.trunk_id] = self._trunk_ipos0 + np.asarray(com_offset)
+        if payload_pos is not None:
+            self.model.body_pos[self.payload_id] = payload_pos
 
     def reset(self, rpy=(0.0, 0.0, 0.0), dz: float = 0.0, joints: np.ndarray | None = None) -> None:
         """Place the robot standing above the terrain at the origin, legs at the home pose."""
