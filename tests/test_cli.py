@@ -64,6 +64,7 @@ def test_res_dyn_run_plots_the_residual(tmp_path, capsys):
         (["eval", "--jobs", "0"], "--jobs 0"),
         (["experiment", "robustness", "--controllers", "res-all:magic"], "magic"),
         (["train", "--critic-warmup", "-2"], "-2"),
+        (["train", "--lr-schedule", "cosine"], "cosine"),
         (["train", "--curriculum-start", "1.5"], "1.5"),
     ],
 )

@@ -108,6 +108,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true")
     t.add_argument("--init-std", type=float, default=0.05, help="initial action noise of the policy")
     t.add_argument("--critic-warmup", type=int, default=25, help="first iterations that train the critic only")
+    t.add_argument("--lr-schedule", default="fixed", help="fixed (Table IV's 5e-4) | adaptive (rsl_rl's KL-driven)")
     t.add_argument("--no-curriculum", action="store_true", help="train on the full Table I ranges from the start")
     t.add_argument("--curriculum-start", type=float, default=0.2, help="first curriculum level, in [0, 1]")
     t.add_argument("--dataset", default=None, help="collect the residual-dynamics dataset into this folder")
@@ -264,7 +265,9 @@ def cmd_train(a) -> int:
         raise ValueError(f"--init-std {a.init_std} must be > 0")
     if a.critic_warmup < 0:
         raise ValueError(f"--critic-warmup {a.critic_warmup} must be >= 0")
-    ppo = PPOConfig(init_std=a.init_std, critic_warmup=a.critic_warmup)
+    if a.lr_schedule not in ("fixed", "adaptive"):
+        raise ValueError(f"--lr-schedule {a.lr_schedule!r} is not known; allowed: fixed, adaptive")
+    ppo = PPOConfig(init_std=a.init_std, critic_warmup=a.critic_warmup, schedule=a.lr_schedule)
     res = train(TrainConfig(env=env, iterations=a.iterations, workers=a.workers, save_every=a.save_every,
                             seed=a.seed, curriculum=cur, ppo=ppo), a.out, resume=a.resume, progress=True)
     print(json.dumps(res, indent=1))

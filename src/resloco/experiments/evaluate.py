@@ -105,7 +105,7 @@ def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-all"), out: str = "runs
     for name, r in result.items():
         lines.append(f"| {name} | {100 * r['success_rate']:.1f} % | {f(r['rms_vel_error_mean'])} | "
                      f"{f(r['rms_vel_error_median'])} |")
-    heads = [f"|v_x| {lo:g}-{hi:g} m/s ({c})".replace("-inf", "+") for (lo, hi), c in zip(SPEED_BANDS, counts)]
+    heads = [f"\\|v_x\\| {lo:g}-{hi:g} m/s ({c})".replace("-inf", "+") for (lo, hi), c in zip(SPEED_BANDS, counts)]
     lines += ["", "Success by commanded |v_x| (episodes in each band in brackets):", "",
               "| controller | " + " | ".join(heads) + " |", "| --- |" + " --- |" * len(heads)]
     for name, r in result.items():

@@ -37,6 +37,11 @@ class PPOConfig:
     entropy_coef: float = 0.0
     max_grad_norm: float = 0.5
     desired_kl: float = 0.01
+    schedule: str = "fixed"
+    """Learning-rate schedule: "fixed" (Table IV's rate throughout) or rsl_rl's "adaptive" (KL-driven,
+    ``desired_kl``). rsl_rl's optimizer holds the actor and the critic together, and with the small action
+    noise below the actor's KL overshoots at tiny steps: in the fourth run (adaptive) the rate sat at its
+    floor, 1e-5, for both, and over 5 M steps neither the fall hazard nor the return moved."""
     init_std: float = 0.05
     """Initial action noise (actions are in [−1, 1]). At 0.2 the exploration noise alone (2 cm of
     foothold jitter every tick) made the robot fall 11x as often as the zero residual (0.44 against 0.04
@@ -50,6 +55,10 @@ class PPOConfig:
     twenty times more often than the nominal controller within 40 iterations."""
     last_layer_scale: float = 0.01
     """The actor's output layer is initialised at this fraction of the default (see _small_last_layer)."""
+
+    def __post_init__(self):
+        if self.schedule not in ("fixed", "adaptive"):
+            raise ValueError(f"PPO schedule {self.schedule!r} is not known; allowed: fixed, adaptive")
 
     def rsl_rl(self) -> dict:
         model = {"class_name": "MLPModel", "hidden_dims": list(self.hidden_dims), "activation": self.activation,
@@ -65,7 +74,7 @@ class PPOConfig:
                           "num_mini_batches": self.num_mini_batches, "clip_param": self.clip_param,
                           "gamma": self.gamma, "lam": self.lam, "value_loss_coef": self.value_loss_coef,
                           "entropy_coef": self.entropy_coef, "learning_rate": self.learning_rate,
-                          "max_grad_norm": self.max_grad_norm, "schedule": "adaptive",
+                          "max_grad_norm": self.max_grad_norm, "schedule": self.schedule,
                           "desired_kl": self.desired_kl},
             "actor": {**model, "distribution_cfg": {"class_name": "GaussianDistribution",
                                                     "init_std": self.init_std}},
