@@ -162,3 +162,30 @@ def test_rd_compare_runs_the_learned_module_beside_the_analytic_one(tmp_path):
     assert os.path.exists(tmp_path / "cmp" / "rd_compare.png")
     # the shadow predicts 0; the analytic residual sees the payload, so they disagree in phase B
     assert rep["phases"]["B"]["v̇_z"] > 0.5
+
+
+def test_no_feedback_fit_zeroes_the_previous_output_everywhere(tmp_path):
+    from resloco.control.state import RobotState
+
+    root = str(tmp_path / "ds")
+    _synthetic_dataset(root, episodes=40, ticks=30)
+    out = str(tmp_path / "fit")
+    cfg = FitConfig(dataset=root, history=1, epochs=2, samples_per_epoch=5_000, batch_size=256, lr=3e-3,
+                    val_fraction=0.25, closed_loop_episodes=10, feedback=False)
+    m = fit_rd(cfg, out, progress=False)
+    # measurements only: the deployed (closed-loop) prediction is the teacher-forced one
+    for k in m["r2_teacher_forced"]:
+        assert m["r2_closed_loop"][k] == pytest.approx(m["r2_teacher_forced"][k], abs=1e-5)
+
+    class Ctl:
+        last_tau = np.ones((2, 12))
+
+    rd = LearnedResidual(os.path.join(out, "checkpoint.pt"), 2, Ctl(), decimation=1)
+    assert rd.feedback is False
+    rd.reset()
+    st = RobotState(p_w=np.zeros((2, 3)), R_wb=np.tile(np.eye(3), (2, 1, 1)), rpy=np.zeros((2, 3)),
+                    v_w=np.zeros((2, 3)), omega_b=np.zeros((2, 3)), q=np.zeros((2, 12)), qd=np.zeros((2, 12)),
+                    leg_bias=np.zeros((2, 12)), acc_b=np.tile([0.0, 0.0, 9.81], (2, 1)))
+    for _ in range(3):
+        rd.observe(None, None, None, st)
+    assert np.any(rd.value() != 0.0) and np.all(rd.hist[..., F_SLOT] == 0.0)

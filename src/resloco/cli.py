@@ -125,6 +125,8 @@ def _parser() -> argparse.ArgumentParser:
     f.add_argument("--lr", type=float, default=1e-3)
     f.add_argument("--feedback-noise", type=float, default=0.1)
     f.add_argument("--max-samples", type=int, default=None)
+    f.add_argument("--no-feedback", action="store_true",
+                   help="zero the f̂_{k-1} input (measurements only; closed loop = teacher-forced)")
     f.add_argument("--patience", type=int, default=5)
     f.add_argument("--seed", type=int, default=0)
     f.add_argument("--resume", action="store_true")
@@ -296,7 +298,7 @@ def cmd_fit_rd(a) -> int:
         raise ValueError(f"--dataset {a.dataset!r} is not a folder; collect one with `resloco train --dataset DIR`")
     cfg = FitConfig(dataset=a.dataset, history=a.history, epochs=a.epochs, samples_per_epoch=a.samples_per_epoch,
                     batch_size=a.batch_size, lr=a.lr, feedback_noise=a.feedback_noise, max_samples=a.max_samples,
-                    patience=a.patience, seed=a.seed)
+                    patience=a.patience, seed=a.seed, feedback=not a.no_feedback)
     m = fit_rd(cfg, a.out, resume=a.resume, progress=sys.stderr.isatty())
     print(json.dumps({k: m[k] for k in ("train_samples", "heldout_samples", "fit_seconds", "r2_teacher_forced",
                                         "r2_closed_loop")}, indent=1))

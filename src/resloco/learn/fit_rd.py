@@ -48,6 +48,9 @@ class FitConfig:
     patience: int = 5
     """Stop after this many epochs without a better held-out loss."""
     feedback_noise: float = 0.1
+    feedback: bool = True
+    """Keep the paper's f̂_{k−1} input. False zeroes its slots in training and deployment: the network then
+    sees measurements only, and its teacher-forced and closed-loop predictions are the same."""
     closed_loop_training: bool = True
     """From the second epoch on, fill the f̂_{k−1} input slots with the network's own closed-loop predictions
     over the training episodes (recomputed every epoch, DAgger-style), so it learns on the inputs it will
@@ -90,7 +93,8 @@ def r2_rmse(pred: np.ndarray, true: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return 1.0 - sse / np.maximum(sst, 1e-12), np.sqrt((err**2).mean(0))
 
 
-def closed_loop_predict(net, obs: np.ndarray, ep: np.ndarray, history: int, chunk: int = 2000) -> np.ndarray:
+def closed_loop_predict(net, obs: np.ndarray, ep: np.ndarray, history: int, chunk: int = 2000,
+                        feedback: bool = True) -> np.ndarray:
     """Run π_RD over whole episodes feeding back its own f̂ (as deployed). obs (n, 57) ordered by
     (episode, tick); returns the prediction for every row (n, 12)."""
     import torch
@@ -111,7 +115,7 @@ def closed_loop_predict(net, obs: np.ndarray, ep: np.ndarray, history: int, chun
         with torch.inference_mode():
             for t in range(T):
                 frame = obs[rows[:, t]].copy()
-                frame[:, F_SLOT] = f_prev
+                frame[:, F_SLOT] = f_prev if feedback else 0.0
                 hist = np.repeat(frame[:, None], history + 1, axis=1) if t == 0 else \
                     np.concatenate([frame[:, None], hist[:, :-1]], axis=1)
                 f_prev = net(torch.from_numpy(hist.reshape(E, -1))).numpy()
@@ -145,6 +149,8 @@ def fit_rd(cfg: FitConfig, out: str, resume: bool = False, progress: bool = True
     lab = d["label"][order].astype(np.float32)
     ep = d["episode"][order]
     del d
+    if not cfg.feedback:
+        obs[:, F_SLOT] = 0.0
     episodes = np.unique(ep)
     if cfg.max_samples is not None and cfg.max_samples < ep.size:
         keep = ep <= ep[cfg.max_samples - 1]
@@ -176,7 +182,7 @@ def fit_rd(cfg: FitConfig, out: str, resume: bool = False, progress: bool = True
         x = obs[win[rows]]  # (B, h+1, 57)
         if feedback is not None and noisy:
             x[..., F_SLOT] = feedback[win[rows]]
-        if noisy and cfg.feedback_noise > 0:
+        if noisy and cfg.feedback and cfg.feedback_noise > 0:
             x[..., F_SLOT] += rng.standard_normal((len(rows), cfg.history + 1, F_DIM)).astype(np.float32) * noise_scale
         y = (lab[rows] - out_mean) / out_std
         return torch.from_numpy(x.reshape(len(rows), -1)), torch.from_numpy(y.astype(np.float32))
@@ -185,7 +191,7 @@ def fit_rd(cfg: FitConfig, out: str, resume: bool = False, progress: bool = True
         """Held-out MSE (standardised) of the closed-loop predictions, as deployed: the model is selected
         on what it does when fed its own f̂, not on the teacher-forced inputs."""
         net.eval()
-        pred = closed_loop_predict(net, obs[va_rows], ep[va_rows], cfg.history)
+        pred = closed_loop_predict(net, obs[va_rows], ep[va_rows], cfg.history, feedback=cfg.feedback)
         return float((((pred - lab[va_rows]) / out_std) ** 2).mean())
 
     rows_log: list[dict] = []
@@ -200,7 +206,7 @@ def fit_rd(cfg: FitConfig, out: str, resume: bool = False, progress: bool = True
     def save(path: str, epoch: int) -> None:
         payload = {"state_dict": net.state_dict(), "history": cfg.history, "hidden_dims": list(cfg.hidden_dims),
                    "optimizer": opt.state_dict(), "epoch": epoch, "best": best, "stale": stale, "curve": rows_log,
-                   "components": COMPONENTS, "obs_rd_dim": OBS_RD_DIM}
+                   "components": COMPONENTS, "obs_rd_dim": OBS_RD_DIM, "feedback": cfg.feedback}
         atomic_write(path, lambda tmp: torch.save(payload, tmp))
 
     bar = None
@@ -212,10 +218,10 @@ def fit_rd(cfg: FitConfig, out: str, resume: bool = False, progress: bool = True
         if stale >= cfg.patience:
             break
         t0 = time.time()
-        if cfg.closed_loop_training and epoch > 0:
+        if cfg.closed_loop_training and cfg.feedback and epoch > 0:
             net.eval()
             own = np.zeros_like(lab)
-            own[tr_rows] = closed_loop_predict(net, obs[tr_rows], ep[tr_rows], cfg.history)
+            own[tr_rows] = closed_loop_predict(net, obs[tr_rows], ep[tr_rows], cfg.history, feedback=cfg.feedback)
             feedback = previous_in_episode(own, ep)
         net.train()
         pick = rng.permutation(tr_rows)[: cfg.samples_per_epoch]
@@ -253,7 +259,7 @@ def fit_rd(cfg: FitConfig, out: str, resume: bool = False, progress: bool = True
     cl_eps = val_eps[: cfg.closed_loop_episodes]
     cl_mask = np.isin(ep, cl_eps)
     cl_idx = np.flatnonzero(cl_mask)
-    pred_cl = closed_loop_predict(net, obs[cl_idx], ep[cl_idx], cfg.history)
+    pred_cl = closed_loop_predict(net, obs[cl_idx], ep[cl_idx], cfg.history, feedback=cfg.feedback)
     r2_cl, rmse_cl = r2_rmse(pred_cl, lab[cl_idx])
     metrics = {
         "dataset": cfg.dataset, "dataset_samples": int(n_disk), "dataset_bytes": int(bytes_disk),

@@ -125,6 +125,8 @@ class LearnedResidual:
 
         self.net, meta = load_net(checkpoint)
         self.h = int(meta["history"])
+        self.feedback = bool(meta.get("feedback", True))
+        """Whether the network takes its own previous output (``resloco fit-rd --no-feedback`` zeroes it)."""
         self.num_envs, self.ctl, self.decimation = num_envs, controller, decimation
         self.hist = np.zeros((num_envs, self.h + 1, OBS_RD_DIM))
         self.f = np.zeros((num_envs, F_DIM))
@@ -145,7 +147,7 @@ class LearnedResidual:
             return
         tau = getattr(self.ctl, "last_tau", None)
         tau = np.zeros((self.num_envs, 12)) if tau is None else tau
-        frame = build_frame(state, tau, self.f)
+        frame = build_frame(state, tau, self.f if self.feedback else np.zeros_like(self.f))
         hist = np.concatenate([frame[:, None], self.hist[:, :-1]], axis=1)
         fresh = self._fresh & due
         hist[fresh] = frame[fresh, None, :]  # an episode's first frame fills the whole history
