@@ -328,6 +328,7 @@ def rd_compare_experiment(out: str = "runs/rd_compare", rd_checkpoint: str | Non
             d = fl[sel, 6:12] - fa[sel, 6:12]
             report["phases"][ph] = {n: float(np.sqrt(np.mean(d[:, i] ** 2))) for i, n in enumerate(names)}
     err = np.linalg.norm(fl[:, 6:9] - fa[:, 6:9], axis=1)
+    err[t < scenario.phases()["A"][0]] = 0.0  # the landing and settling: the MPC gets no residual then
     worst = np.argsort(err)[::-1][:5]
     report["largest_linear_disagreement"] = [{"t": float(t[i]), "norm": float(err[i])} for i in worst]
     write_json(os.path.join(out, "rd_compare.json"), report)
