@@ -1,16 +1,19 @@
 #!/usr/bin/env bash
-# Every table and figure in the README, with fixed seeds (about 60 min on 2 cores, without training).
+# Every table and figure in the README, with fixed seeds (about 75 min on 2 cores, without training).
 # Training itself is documented in checkpoints/README.md (hours; resumable).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL=${MUJOCO_GL:-egl}
+ROB=vanilla-mpc,res-dyn,res-all,res-dyn:learned,res-dyn:learned:kf,res-all:learned:kf
 resloco experiment nominal --out results/nominal
-resloco experiment robustness --out results/robustness          # with res-all when the checkpoint exists
-resloco experiment robustness --payload 3 --out results/robustness_3kg
+resloco experiment robustness --controllers $ROB --out results/robustness
+resloco experiment robustness --controllers $ROB --payload 3 --out results/robustness_3kg
+resloco experiment rd-compare --estimator ground-truth --out results/rd_compare_gt
+resloco experiment rd-compare --estimator kf --out results/rd_compare
 resloco experiment sweep --out results/sweep
 resloco experiment factors --controllers vanilla-mpc,res-dyn --episodes 50 --out results/factors
-resloco eval --controllers vanilla-mpc,res-dyn --episodes 200 --out results/eval200
-# res-all and the deployable variant, once π_RF's run is finished:
-# resloco eval --controllers vanilla-mpc,res-dyn,res-all,res-all:learned:kf --episodes 200 --out results/eval200
+resloco eval --controllers vanilla-mpc,res-dyn,res-dyn:learned,res-dyn:learned:kf --episodes 200 --jobs 2 \
+  --out results/eval200_rd
+resloco eval --controllers res-all,res-all:learned:kf --episodes 200 --jobs 2 --out results/eval200_resall
 resloco bench --json benchmarks/bench.json
 resloco bench train --json benchmarks/bench_train.json
