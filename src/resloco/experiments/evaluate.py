@@ -82,24 +82,23 @@ def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-all"), out: str = "runs
         with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
             parts = list(pool.map(_run_batch, tasks))
     per_variant = len(range(0, n, batch))
+    vx = np.array([abs(e.cmd[0]) for e in eps])
+    bands = {f"{lo:g}-{hi:g}": (vx >= lo) & (vx < hi) for lo, hi in SPEED_BANDS}
     result = {}
     for k, spec in enumerate(controllers):
         summaries = [s for part in parts[k * per_variant:(k + 1) * per_variant] for s in part]
         ev = [s["rms_vel_error"] for s in summaries if s["rms_vel_error"] is not None]
-        vx = np.array([abs(e.cmd[0]) for e in eps])
         ok = np.array([s["success"] for s in summaries])
-        bands = {f"{lo:g}-{hi:g}": (float(ok[(vx >= lo) & (vx < hi)].mean()) if ((vx >= lo) & (vx < hi)).any()
-                                    else None) for lo, hi in SPEED_BANDS}
+        by_band = {k: (float(ok[m].mean()) if m.any() else None) for k, m in bands.items()}
         result[spec] = {"success_rate": float(ok.mean()),
                         "rms_vel_error_mean": float(np.mean(ev)) if ev else None,
                         "rms_vel_error_median": float(np.median(ev)) if ev else None,
-                        "success_by_abs_vx": bands,
+                        "success_by_abs_vx": by_band,
                         "episodes": summaries}
     write_json(os.path.join(out, "eval.json"), result)
     f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
     pct = lambda v: "-" if v is None else f"{100 * v:.0f} %"  # noqa: E731
-    vx = np.array([abs(e.cmd[0]) for e in eps])
-    counts = [int(((vx >= lo) & (vx < hi)).sum()) for lo, hi in SPEED_BANDS]
+    counts = [int(m.sum()) for m in bands.values()]
     lines = [f"Held-out set: {n} episodes (seed {seed}) of {duration:g} s drawn from Table I.", "",
              "| controller | success rate | mean rms_vel_error | median rms_vel_error |", "| --- | --- | --- | --- |"]
     for name, r in result.items():
