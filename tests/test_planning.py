@@ -112,3 +112,36 @@ def test_footstep_residual_is_added():
     res[0, 2] = [0.03, -0.02, 0.0]
     moved = plan_footholds(*args, residual_w=res)
     np.testing.assert_allclose(moved - base, res, atol=1e-12)
+
+
+def test_phase_rate_residual_shortens_the_planned_segment():
+    """With a residual phase rate the predicted time to the switch (and the MPC's contact plan) follow the
+    shortened segment: the switch happens when time_left said it would."""
+    g = GaitScheduler(1, TROT)
+    dphi = np.full((1, 4), 0.01)  # per 10 ms tick, on top of the nominal 1/30
+    g.rate_residual = dphi / 0.01
+    T_eff = 1.0 / (1.0 / 0.3 + 1.0)
+    np.testing.assert_allclose(g.effective_duration(True), T_eff)
+    for k in range(150):
+        g.step(0.001, dphi if k % 10 == 0 else None)
+    predicted = g.time_left[0, 0]
+    assert predicted == pytest.approx((1.0 - g.phase[0, 0]) * T_eff)
+    plan = g.contact_plan(10, 0.01)[0]
+    n_steps = 0
+    while g.stance[0, 0]:
+        g.step(0.001, dphi if (150 + n_steps) % 10 == 0 else None)
+        n_steps += 1
+    assert abs(n_steps * 0.001 - predicted) < 0.011  # δΦ arrives in 10 ms lumps
+    first_swing = int(np.argmin(plan[:, 0])) if not plan[:, 0].all() else 10
+    assert abs(first_swing * 0.01 - predicted) <= 0.011
+
+
+def test_per_leg_stance_time_matches_the_scalar_one():
+    args = (np.array([[0.1, -0.2, 0.3]]), np.array([0.3]), np.array([[0.6, 0.1, 0.0]]),
+            np.array([[0.8, 0.0, 0.4]]), np.array([[0.1, 0.25, 0.25, 0.1]]))
+    scalar = plan_footholds(*args, 0.3, np.zeros((1, 4)), FootstepConfig())
+    per_leg = plan_footholds(*args, np.full((1, 4), 0.3), np.zeros((1, 4)), FootstepConfig())
+    np.testing.assert_allclose(per_leg, scalar, atol=1e-12)
+    short = plan_footholds(*args, np.array([[0.2, 0.3, 0.3, 0.3]]), np.zeros((1, 4)), FootstepConfig())
+    np.testing.assert_allclose(short[0, 1:], scalar[0, 1:], atol=1e-12)
+    assert short[0, 0, 0] < scalar[0, 0, 0]  # a shorter stance needs a shorter Raibert step

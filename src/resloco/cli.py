@@ -107,6 +107,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--randomize-mpc-weights", action="store_true")
     t.add_argument("--resume", action="store_true")
     t.add_argument("--init-std", type=float, default=0.05, help="initial action noise of the policy")
+    t.add_argument("--phase-std", type=float, default=None,
+                   help="noise of the four phase actions (fresh run: default 0.3; --resume: reset it to this)")
     t.add_argument("--critic-warmup", type=int, default=25, help="first iterations that train the critic only")
     t.add_argument("--lr-schedule", default="fixed", help="fixed (Table IV's 5e-4) | adaptive (rsl_rl's KL-driven)")
     t.add_argument("--no-curriculum", action="store_true", help="train on the full Table I ranges from the start")
@@ -269,9 +271,13 @@ def cmd_train(a) -> int:
         raise ValueError(f"--critic-warmup {a.critic_warmup} must be >= 0")
     if a.lr_schedule not in ("fixed", "adaptive"):
         raise ValueError(f"--lr-schedule {a.lr_schedule!r} is not known; allowed: fixed, adaptive")
-    ppo = PPOConfig(init_std=a.init_std, critic_warmup=a.critic_warmup, schedule=a.lr_schedule)
+    if a.phase_std is not None and not a.phase_std > 0:
+        raise ValueError(f"--phase-std {a.phase_std} must be > 0")
+    ppo = PPOConfig(init_std=a.init_std, critic_warmup=a.critic_warmup, schedule=a.lr_schedule,
+                    **({} if a.phase_std is None else {"phase_init_std": a.phase_std}))
     res = train(TrainConfig(env=env, iterations=a.iterations, workers=a.workers, save_every=a.save_every,
-                            seed=a.seed, curriculum=cur, ppo=ppo), a.out, resume=a.resume, progress=True)
+                            seed=a.seed, curriculum=cur, ppo=ppo), a.out, resume=a.resume, progress=True,
+                phase_std=a.phase_std if a.resume else None)
     print(json.dumps(res, indent=1))
     return 0
 

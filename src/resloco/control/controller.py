@@ -68,6 +68,12 @@ class ControllerConfig:
     (without it 3 of 18 tilted/dropped starts walked off, with it 18; README, "Nominal controller")."""
     settle_kd: float = 2.0
     """Joint damping of the settling PD (Nm s/rad)."""
+    phase_residual_in_planner: bool = True
+    """The planners use the phase rate the residual footstep module sets: time to touchdown, the MPC's
+    contact plan, the Raibert term's stance time and the swing trajectory's duration all follow the
+    shortened (or stretched) segments. Without it (the fifth π_RF run and before) a phase residual moves
+    the contact switches while every plan still assumes the nominal 0.3 s, so a constant speed-up of 1.6x
+    let 4 of 10 fast probe commands through against 9 of 10 for a gait configured that fast."""
 
     @property
     def decimation(self) -> int:
@@ -114,6 +120,8 @@ class Controller:
             self.dp_res_h = np.asarray(dp_h, dtype=float)
         if dphi is not None:
             self.dphi_res = np.asarray(dphi, dtype=float)
+            if self.cfg.phase_residual_in_planner:
+                self.gait.rate_residual = self.dphi_res / self.cfg.mpc_period
 
     def reset(self, state: RobotState, mask: np.ndarray | None = None) -> None:
         mask = np.ones(self.num_envs, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
@@ -206,13 +214,14 @@ class Controller:
         cfg, gait = self.cfg, self.gait
         H = cfg.mpc.horizon
         # time to each leg's next touchdown: the rest of its swing, or the rest of stance + a swing
-        t_td = np.where(gait.segment_stance, gait.time_left + cfg.gait.t_swing, gait.time_left)
+        t_sw, t_st = gait.effective_duration(False), gait.effective_duration(True)
+        t_td = np.where(gait.segment_stance, gait.time_left + t_sw, gait.time_left)
         Rz = yaw_rotation(state.rpy[:, 2])
         dp_w = np.einsum("nij,nlj->nli", Rz, self.dp_res_h)
         a = min(1.0, cfg.mpc_period / cfg.velocity_average_time)
         self.v_mean_w += a * (state.v_w - self.v_mean_w)
         self.heuristic_w = plan_footholds(state.p_w, state.rpy[:, 2], state.v_w, cmd, t_td,
-                                          cfg.gait.t_stance, self.ground_z, cfg.footstep, v_mean_w=self.v_mean_w)
+                                          t_st, self.ground_z, cfg.footstep, v_mean_w=self.v_mean_w)
         self.foothold_w = self.heuristic_w + dp_w
         self.foothold_w[..., 2] = self.heuristic_w[..., 2]
         contact = gait.contact_plan(H, cfg.mpc.dt)
@@ -237,7 +246,7 @@ class Controller:
         vb = np.matmul(J, qdL[..., None])[..., 0]
         # swing: Cartesian PD on the foot relative to the trunk, trunk frame
         p_des_w, v_des_w = swing_reference(self.liftoff_w, self.foothold_w, gait.phase, cfg.swing_height,
-                                           cfg.gait.t_swing, cfg.swing_xy_end,
+                                           self.gait.effective_duration(False), cfg.swing_xy_end,
                                            cfg.swing_xy_start)
         p_des_b = rotate_t(R, p_des_w - state.p_w[:, None, :])
         v_des_b = rotate_t(R, v_des_w - state.v_w[:, None, :]) - cross(state.omega_b[:, None, :], p_des_b)

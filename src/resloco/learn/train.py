@@ -48,6 +48,11 @@ class PPOConfig:
     falls per 1000 env steps at curriculum level 0.45), so the training hazard that drives the
     curriculum measured the noise, not the policy: the second and third runs stalled at levels 0.35-0.6
     while their deterministic policies were as safe as the zero residual (0.06)."""
+    phase_init_std: float | None = 0.3
+    """Initial action noise of the four phase actions (None: ``init_std``). Phase noise is benign where
+    foothold noise is not (a tick's δΦ moves a switch by at most 2.4 ms at 0.3), and a speed-up only pays
+    off when held over a whole segment, so it needs the wider noise to be found; with 0.05 on every
+    action the fifth run's phase residuals never left zero."""
     critic_warmup: int = 25
     """PPO iterations at the start in which only the critic learns (the actor stays the near-zero
     residual): with an untrained critic the advantages are noise, and the actor's random walk in the
@@ -181,7 +186,9 @@ def make_env(cfg: TrainConfig):
     return ResidualFootstepEnv(cfg.env)
 
 
-def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = True) -> dict:
+def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = True,
+          phase_std: float | None = None) -> dict:
+    """``phase_std``: on ``resume``, set the loaded policy's phase-action noise to this (None keeps it)."""
     from rsl_rl.runners import OnPolicyRunner
 
     os.makedirs(out, exist_ok=True)
@@ -211,8 +218,12 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
     if resume:
         runner.load(ckpt)
         start = runner.current_learning_iteration + 1
+        if phase_std is not None:
+            _set_phase_std(runner.alg.actor, phase_std)
     else:
         _small_last_layer(runner.alg.actor, cfg.ppo.last_layer_scale)
+        if cfg.ppo.phase_init_std is not None:
+            _set_phase_std(runner.alg.actor, cfg.ppo.phase_init_std)
     curve_path = os.path.join(out, "curve.csv")
     rows = _read_curve(curve_path) if resume else []
     rows = [r for r in rows if int(r["iteration"]) < start]
@@ -285,6 +296,16 @@ def _small_last_layer(actor, scale: float) -> None:
     with torch.no_grad():
         last.weight.mul_(scale)
         last.bias.zero_()
+
+
+def _set_phase_std(actor, std: float) -> None:
+    """Set the action noise of the four phase actions (the last four of the 16)."""
+    d = actor.distribution
+    with torch.no_grad():
+        if hasattr(d, "std_param"):
+            d.std_param[12:16] = std
+        else:
+            d.log_std_param[12:16] = float(np.log(std))
 
 
 def _iteration(runner, env, num_steps: int, freeze_actor: bool = False) -> dict:

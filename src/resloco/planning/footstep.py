@@ -68,7 +68,7 @@ def plan_footholds(
     v_w: np.ndarray,
     cmd: np.ndarray,
     t_left: np.ndarray,
-    t_stance: float,
+    t_stance: float | np.ndarray,
     ground_z: np.ndarray,
     cfg: FootstepConfig = FootstepConfig(),
     residual_w: np.ndarray | None = None,
@@ -81,13 +81,14 @@ def plan_footholds(
     foothold; residual_w (N, 4, 3) optional δp_res. Returns foot-centre targets, shape (N, 4, 3).
     """
     N = p_base_w.shape[0]
+    t_st = np.broadcast_to(np.asarray(t_stance, dtype=float), (N, 4))  # per leg: the residual may shorten it
     Rz = yaw_rotation(yaw)
     v_des_h = np.zeros((N, 3))
     v_des_h[:, :2] = cmd[:, :2]
     v_des_w = np.einsum("nij,nj->ni", Rz, v_des_h)
     wz = cmd[:, 2]
     # hip position at touchdown, rotated by the yaw expected halfway through the next stance
-    Rz_td = yaw_rotation(yaw[:, None] + wz[:, None] * (t_left + 0.5 * t_stance))  # (N, 4, 3, 3)
+    Rz_td = yaw_rotation(yaw[:, None] + wz[:, None] * (t_left + 0.5 * t_st))  # (N, 4, 3, 3)
     hip = np.einsum("nlij,lj->nli", Rz_td, nominal_footprint_b(cfg.hip_width_extra))
     v_pred = v_w.copy() if cfg.predict_with_measured else v_des_w
     v_pred[:, 2] = 0.0
@@ -98,19 +99,19 @@ def plan_footholds(
     omega_des = np.zeros((N, 3))
     omega_des[:, 2] = wz
     centrifugal = 0.5 * (height / GRAVITY)[:, None] * np.cross(v, omega_des)
-    # in the yaw-aligned frame: Raibert term (lateral part scaled) and capture-point feedback
+    # in the yaw-aligned frame: Raibert term (lateral part scaled) and capture-point feedback, per leg
     v_h = np.einsum("nji,nj->ni", Rz, v)
     e_h = v_h - np.einsum("nji,nj->ni", Rz, v_des_w)
-    off_h = 0.5 * t_stance * v_h
+    off_h = 0.5 * t_st[..., None] * v_h[:, None, :]
     # lateral: full Raibert term on the gait-cycle mean velocity (drift, lateral walking), damped on the
     # oscillation about it (the trot's own sway)
     vy_mean = v_h[:, 1] if v_mean_w is None else np.einsum("nji,nj->ni", Rz, v_mean_w)[:, 1]
-    off_h[:, 1] = 0.5 * t_stance * (vy_mean + cfg.raibert_lateral * (v_h[:, 1] - vy_mean))
-    off_h[:, 0] += cfg.k_cp * e_h[:, 0]
-    off_h[:, 1] += cfg.k_cp_lateral * e_h[:, 1]
-    offset = np.einsum("nij,nj->ni", Rz, off_h) + centrifugal
+    off_h[..., 1] = 0.5 * t_st * (vy_mean + cfg.raibert_lateral * (v_h[:, 1] - vy_mean))[:, None]
+    off_h[..., 0] += cfg.k_cp * e_h[:, None, 0]
+    off_h[..., 1] += cfg.k_cp_lateral * e_h[:, None, 1]
+    offset = np.einsum("nij,nlj->nli", Rz, off_h) + centrifugal[:, None, :]
     offset = np.clip(offset, -cfg.max_offset, cfg.max_offset)
-    p = p + offset[:, None, :]
+    p = p + offset
     if residual_w is not None:
         p = p + residual_w
     p[..., 2] = ground_z + go1.FOOT_RADIUS

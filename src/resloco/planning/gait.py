@@ -61,11 +61,16 @@ class GaitScheduler:
         self.hold = np.zeros(num_envs)
         self.held = np.zeros(num_envs)
         """Time spent settling since the last reset (s)."""
+        self.rate_residual = np.zeros((num_envs, 4))
+        """Extra phase rate (1/s) the residual footstep module sets (δΦ per control tick / tick period).
+        It only shapes the planning quantities (:attr:`time_left`, :meth:`effective_duration`, the contact
+        plan); :meth:`step` applies δΦ itself."""
         self.reset()
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Put the selected envs (all if ``mask`` is None) at the start of the gait cycle."""
         mask = np.ones(self.num_envs, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        self.rate_residual[mask] = 0.0
         offsets = GAITS[self.cfg.name]
         if offsets is None:
             self.phase[mask] = 0.0
@@ -92,10 +97,17 @@ class GaitScheduler:
         """T_step of the current segment per leg. Shape: (N, 4)."""
         return np.where(self.segment_stance, self.cfg.t_stance, self.cfg.t_swing)
 
+    def effective_duration(self, stance: bool | np.ndarray) -> np.ndarray:
+        """Duration of a stance (or swing) segment at the phase rate now in force, nominal + residual:
+        1 / (1/T + rate_residual), the rate kept above a fifth of the nominal one. Shape: (N, 4)."""
+        T = np.where(stance, self.cfg.t_stance, self.cfg.t_swing)
+        return 1.0 / np.maximum(1.0 / T + self.rate_residual, 0.2 / T)
+
     @property
     def time_left(self) -> np.ndarray:
-        """Nominal time until the current segment ends (after any settling). Shape: (N, 4)."""
-        return (1.0 - self.phase) * self.segment_duration + self.hold[:, None]
+        """Time until the current segment ends (after any settling) at the phase rate now in force (the
+        nominal one while no residual is set). Shape: (N, 4)."""
+        return (1.0 - self.phase) * self.effective_duration(self.segment_stance) + self.hold[:, None]
 
     def step(self, dt: float, dphi: np.ndarray | None = None) -> np.ndarray:
         """Advance by ``dt`` (+ ``dphi``, shape (N, 4)). Returns the legs that switched, (N, 4) bool."""
