@@ -153,11 +153,12 @@ def test_dataset_is_collected_in_chunks(tmp_path):
     env0 = ds["episode"] == ds["episode"][0]
     np.testing.assert_allclose(ds["obs_rd"][env0][1:, F_SLOT], ds["label"][env0][:-1], atol=1e-6)
     # the filtered accelerometer: about 0 in the drop at the spawn (free fall), then +g along the trunk's z
-    # once the robot has landed
+    # once the robot has landed (on average: it walks, so the trunk accelerates a few m/s² about it)
     acc = ds["obs_rd"][:, ACC_SLOT]
     assert np.all(acc[ds["tick"] == 0, 2] < 5.0)
     landed = ds["tick"] >= 25
-    assert np.all(np.abs(acc[landed, 2] - 9.81) < 2.0) and np.all(np.abs(acc[landed, :2]) < 2.0), acc[landed]
+    assert abs(acc[landed, 2].mean() - 9.81) < 1.0 and np.all(np.abs(acc[landed, 2] - 9.81) < 4.0), acc[landed]
+    assert np.all(np.abs(acc[landed, :2].mean(axis=0)) < 1.5) and np.all(np.abs(acc[landed, :2]) < 6.0)
 
 
 def test_deployed_policy_matches_the_trained_actor(tmp_path):

@@ -60,6 +60,11 @@ class WorldConfig:
     foot_solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
     cone: str = "pyramidal"
     """Friction cone of the simulator: pyramidal (cheaper) or elliptic."""
+    impratio: float = 100.0
+    """Frictional-to-normal constraint impedance ratio of MuJoCo's soft contacts. At MuJoCo's default of 1
+    the friction is soft enough that loaded stance feet creep: under the robustness scenario's 6 kg head
+    payload they slid at 0.18 m/s (median), which no real foot does and which breaks every estimator that
+    assumes a still stance foot; at 100 they slide at 0.016 m/s, for the same simulation time."""
 
     def __post_init__(self):
         if self.friction <= 0:
@@ -68,6 +73,8 @@ class WorldConfig:
             raise ValueError(f"payload mass {self.payload_mass} kg out of range; allowed: -4 to 50 kg")
         if self.payload_at < 0:
             raise ValueError(f"payload time {self.payload_at} must be >= 0")
+        if not self.impratio >= 1.0:
+            raise ValueError(f"impratio {self.impratio} must be >= 1")
         if self.cone not in ("pyramidal", "elliptic"):
             raise ValueError(f"cone {self.cone!r} is not known; allowed: pyramidal, elliptic")
 
@@ -77,7 +84,7 @@ def build_model(cfg: WorldConfig) -> mujoco.MjModel:
     spec.option.timestep = 0.001
     spec.option.cone = (mujoco.mjtCone.mjCONE_PYRAMIDAL if cfg.cone == "pyramidal"
                         else mujoco.mjtCone.mjCONE_ELLIPTIC)
-    spec.option.impratio = 1.0 if cfg.cone == "pyramidal" else 100.0
+    spec.option.impratio = cfg.impratio
     for name, lim in zip(go1.JOINT_NAMES, go1.TORQUE_LIMITS):
         act = spec.actuator(name.replace("_joint", ""))
         act.ctrlrange = [-lim, lim]
