@@ -12,8 +12,8 @@ resloco experiment rd-compare --estimator ground-truth --out results/rd_compare_
 resloco experiment rd-compare --estimator kf --out results/rd_compare
 resloco experiment sweep --out results/sweep
 resloco experiment factors --controllers vanilla-mpc,res-dyn --episodes 50 --out results/factors
-resloco eval --controllers vanilla-mpc,res-dyn,res-dyn:learned,res-dyn:learned:kf --episodes 200 --jobs 2 \
-  --out results/eval200_rd
-resloco eval --controllers res-all,res-all:learned:kf --episodes 200 --jobs 2 --out results/eval200_resall
+resloco eval --controllers $ROB --episodes 200 --jobs 2 --out results/eval200
+if [ -d runs/rd_dataset_v6 ]; then python benchmarks/rd_r2_split.py runs/rd_dataset_v6 checkpoints/res_dynamics/checkpoint.pt; fi
+python benchmarks/speed_probe.py
 resloco bench --json benchmarks/bench.json
 resloco bench train --json benchmarks/bench_train.json
