@@ -14,6 +14,6 @@ resloco experiment sweep --out results/sweep
 resloco experiment factors --controllers vanilla-mpc,res-dyn --episodes 50 --out results/factors
 resloco eval --controllers $ROB --episodes 200 --jobs 2 --out results/eval200
 if [ -d runs/rd_dataset_v6 ]; then python benchmarks/rd_r2_split.py runs/rd_dataset_v6 checkpoints/res_dynamics/checkpoint.pt; fi
-python benchmarks/speed_probe.py
+python benchmarks/speed_probe.py > results/speed_probe.txt
 resloco bench --json benchmarks/bench.json
 resloco bench train --json benchmarks/bench_train.json

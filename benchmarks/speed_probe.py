@@ -11,24 +11,12 @@ import os
 import tempfile
 import time
 
-import torch
-
 from resloco.control.controller import ControllerConfig
 from resloco.experiments.episode import EpisodeConfig, run_episodes
-from resloco.residual.footstep import NUM_ACTIONS, NUM_OBS
+from resloco.residual.footstep import write_constant_policy
 
 CMDS = [(0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (1.5, 0.0, 0.0), (2.0, 0.0, 0.0), (-1.0, 0.0, 0.0),
         (-1.5, 0.0, 0.0), (1.0, 0.0, 0.8), (1.5, 0.5, 0.0), (1.5, 0.0, -0.8), (0.0, 1.0, 0.0)]
-
-
-def constant_policy(path: str, phase_action: float) -> str:
-    sd = {"obs_normalizer._mean": torch.zeros(1, NUM_OBS), "obs_normalizer._std": torch.ones(1, NUM_OBS)}
-    for i, (a, b) in enumerate([(NUM_OBS, 256), (256, 128), (128, NUM_ACTIONS)]):
-        sd[f"mlp.{2 * i}.weight"] = torch.zeros(b, a)
-        sd[f"mlp.{2 * i}.bias"] = torch.zeros(b)
-    sd["mlp.4.bias"][12:16] = phase_action
-    torch.save({"actor_state_dict": sd}, path)
-    return path
 
 
 def probe(name: str, controller: str = "vanilla-mpc", cfg: ControllerConfig = ControllerConfig(),
@@ -49,7 +37,7 @@ if __name__ == "__main__":
         base, gait=dataclasses.replace(base.gait, t_stance=0.2, t_swing=0.2)))
     with tempfile.TemporaryDirectory() as tmp:
         for a in (0.5, 1.0):
-            pol = constant_policy(os.path.join(tmp, f"phase_{a}.pt"), a)
+            pol = write_constant_policy(os.path.join(tmp, f"phase_{a}.pt"), phase_action=a)
             probe(f"res-all, constant phase action {a}", "res-all", base, pol)
             old = dataclasses.replace(base, phase_residual_in_planner=False)
             probe("  the same, plans at the nominal rate", "res-all", old, pol)

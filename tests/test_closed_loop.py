@@ -77,25 +77,12 @@ def test_tilted_dropped_start_settles_level_then_walks():
     assert np.abs(tr["rpy"][late, :2]).max() < 0.15
 
 
-def _constant_residual_policy(path, dphi_action: float) -> str:
-    """A π_RF checkpoint whose action is constant: zero foothold residual, phase action ``dphi_action``."""
-    import torch
-
-    from resloco.residual.footstep import NUM_ACTIONS, NUM_OBS
-
-    sd = {"obs_normalizer._mean": torch.zeros(1, NUM_OBS), "obs_normalizer._std": torch.ones(1, NUM_OBS)}
-    for i, (a, b) in enumerate([(NUM_OBS, 256), (256, 128), (128, NUM_ACTIONS)]):
-        sd[f"mlp.{2 * i}.weight"] = torch.zeros(b, a)
-        sd[f"mlp.{2 * i}.bias"] = torch.zeros(b)
-    sd["mlp.4.bias"][12:16] = dphi_action
-    torch.save({"actor_state_dict": sd}, path)
-    return str(path)
-
-
 def test_phase_residual_speeds_up_the_whole_plan(tmp_path):
     """A constant phase residual (1.3x the nominal rate) is a faster gait for every planner: the robot
     holds 1.5 m/s, which the nominal 0.3 s trot cannot (it falls within 2 s)."""
-    pol = _constant_residual_policy(tmp_path / "phase.pt", 0.5)
+    from resloco.residual.footstep import write_constant_policy
+
+    pol = write_constant_policy(str(tmp_path / "phase.pt"), phase_action=0.5)
     ep = EpisodeConfig(cmd=(1.5, 0.0, 0.0), duration=4.0, cmd_ramp=1.0)
     res = run_episodes([ep], controller="res-all", policy=pol)[0]
     s, tr = res["summary"], res["trace"]

@@ -63,3 +63,12 @@ def test_constant_side_force_converges_to_force_over_mass():
     after = (tr["t"] > 0.9) & (tr["t"] < 1.5)  # 0.4 s after the force starts
     np.testing.assert_allclose(tr["f_res"][after, 7], force / mass, rtol=0.15)
     assert np.abs(tr["f_res"][after, 6]).max() < 0.5
+
+
+def test_constant_policy_checkpoint_rejects_out_of_range_actions(tmp_path):
+    import pytest
+
+    from resloco.residual.footstep import write_constant_policy
+
+    with pytest.raises(ValueError, match="out of range"):
+        write_constant_policy(str(tmp_path / "p.pt"), phase_action=1.5)

@@ -71,9 +71,9 @@ class ControllerConfig:
     phase_residual_in_planner: bool = True
     """The planners use the phase rate the residual footstep module sets: time to touchdown, the MPC's
     contact plan, the Raibert term's stance time and the swing trajectory's duration all follow the
-    shortened (or stretched) segments. Without it (the fifth π_RF run and before) a phase residual moves
-    the contact switches while every plan still assumes the nominal 0.3 s, so a constant speed-up of 1.6x
-    let 4 of 10 fast probe commands through against 9 of 10 for a gait configured that fast."""
+    shortened (or stretched) segments. Without it (the fourth π_RF run and before) a phase residual moves
+    the contact switches while every plan still assumes the nominal 0.3 s: a constant speed-up of 1.6x
+    let 6 of 10 fast probe commands through, with it 9 (``benchmarks/speed_probe.py``)."""
 
     @property
     def decimation(self) -> int:

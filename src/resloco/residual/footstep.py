@@ -79,3 +79,26 @@ class PolicyFootstepResidual:
         x = (obs - self.mean) / (self.std + 1e-2)
         with self._torch.inference_mode():
             return self.mlp(self._torch.from_numpy(x.astype(np.float32))).numpy()
+
+
+def write_constant_policy(path: str, phase_action: float = 0.0, foothold_action=(0.0, 0.0, 0.0),
+                          hidden_dims=(256, 128)) -> str:
+    """Write a π_RF checkpoint whose action is constant (the same for every leg and state): foothold
+    actions ``foothold_action`` (x, y, z) and phase action ``phase_action``, both in [−1, 1] before
+    scaling. A probe of what a fixed residual does (``benchmarks/speed_probe.py``), loadable wherever a
+    trained checkpoint is (``--policy``)."""
+    import torch
+
+    for v in (phase_action, *foothold_action):
+        if not -1.0 <= v <= 1.0:
+            raise ValueError(f"constant action {v} is out of range; allowed: -1 to 1")
+    sd = {"obs_normalizer._mean": torch.zeros(1, NUM_OBS), "obs_normalizer._std": torch.ones(1, NUM_OBS)}
+    dims = [NUM_OBS, *hidden_dims, NUM_ACTIONS]
+    for i in range(len(dims) - 1):
+        sd[f"mlp.{2 * i}.weight"] = torch.zeros(dims[i + 1], dims[i])
+        sd[f"mlp.{2 * i}.bias"] = torch.zeros(dims[i + 1])
+    last = f"mlp.{2 * (len(dims) - 2)}.bias"
+    sd[last][:12] = torch.tensor(list(foothold_action) * 4, dtype=torch.float32)
+    sd[last][12:16] = phase_action
+    torch.save({"actor_state_dict": sd}, path)
+    return path
