@@ -54,3 +54,15 @@ def test_eval_jobs_do_not_change_results(tmp_path):
     assert strip(one) == strip(two)
     assert len(one["episodes"]) == 2 and set(one["success_by_abs_vx"]) == {"0-0.7", "0.7-1.2", "1.2-inf"}
     assert (tmp_path / "b" / "eval.md").read_text().count("vanilla-mpc") == 2
+
+
+def test_paired_comparison_counts_discordant_episodes():
+    from resloco.experiments.evaluate import paired_comparisons, sign_test_p
+
+    ep = lambda oks: {"episodes": [{"success": o} for o in oks]}  # noqa: E731
+    res = {"a": ep([True, False, False, True]), "b": ep([True, True, True, False])}
+    c = paired_comparisons(res)["b"]
+    assert (c["only_this"], c["only_first"]) == (2, 1)
+    assert sign_test_p(2, 1) == 1.0
+    assert sign_test_p(10, 0) == pytest.approx(2 / 1024)
+    assert paired_comparisons({"a": ep([True])}) == {}

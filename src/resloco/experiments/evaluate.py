@@ -61,6 +61,33 @@ def _run_batch(task) -> list[dict]:
     return [r["summary"] for r in rs]
 
 
+def sign_test_p(a: int, b: int) -> float:
+    """Two-sided exact sign test: the probability of a split at least as uneven as (a, b) when each of
+    the a + b discordant episodes is a fair coin."""
+    from math import comb
+
+    n, k = a + b, min(a, b)
+    if n == 0:
+        return 1.0
+    return min(1.0, 2.0 * sum(comb(n, i) for i in range(k + 1)) / 2.0**n)
+
+
+def paired_comparisons(result: dict) -> dict:
+    """Each variant after the first against the first, on the same episodes: how many only it survived,
+    how many only the first survived, and the sign test's p on those discordant episodes."""
+    names = list(result)
+    if len(names) < 2:
+        return {}
+    base = [s["success"] for s in result[names[0]]["episodes"]]
+    out = {}
+    for name in names[1:]:
+        ok = [s["success"] for s in result[name]["episodes"]]
+        a = sum(x and not y for x, y in zip(ok, base))
+        b = sum(y and not x for x, y in zip(ok, base))
+        out[name] = {"only_this": a, "only_first": b, "p_sign_test": sign_test_p(a, b)}
+    return out
+
+
 def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-all"), out: str = "runs/eval", seed: int = 1000,
              n: int = 200, batch: int = 50, policy: str | None = None, rd_checkpoint: str | None = None,
              jobs: int = 1, duration: float = 10.0) -> dict:
@@ -95,7 +122,8 @@ def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-all"), out: str = "runs
                         "rms_vel_error_median": float(np.median(ev)) if ev else None,
                         "success_by_abs_vx": by_band,
                         "episodes": summaries}
-    write_json(os.path.join(out, "eval.json"), result)
+    paired = paired_comparisons(result)
+    write_json(os.path.join(out, "eval.json"), {**result, "_paired": paired} if paired else result)
     f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
     pct = lambda v: "-" if v is None else f"{100 * v:.0f} %"  # noqa: E731
     counts = [int(m.sum()) for m in bands.values()]
@@ -109,6 +137,12 @@ def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-all"), out: str = "runs
               "| controller | " + " | ".join(heads) + " |", "| --- |" + " --- |" * len(heads)]
     for name, r in result.items():
         lines.append(f"| {name} | " + " | ".join(pct(v) for v in r["success_by_abs_vx"].values()) + " |")
+    if paired:
+        lines += ["", "Paired on the same episodes, each variant against the first (episodes only it survived, "
+                  "only the first survived; two-sided exact sign test on those):", "",
+                  f"| variant | only it | only {controllers[0]} | p |", "| --- | --- | --- | --- |"]
+        for name, c in paired.items():
+            lines.append(f"| {name} | {c['only_this']} | {c['only_first']} | {c['p_sign_test']:.3f} |")
     md = "\n".join(lines) + "\n"
     with open(os.path.join(out, "eval.md"), "w") as fh:
         fh.write(md)
