@@ -10,7 +10,7 @@ import sys
 import numpy as np
 
 from resloco.learn.dataset import load_dataset
-from resloco.learn.fit_rd import closed_loop_predict, episode_windows, r2_rmse
+from resloco.learn.fit_rd import closed_loop_predict, episode_windows, heldout_episodes, r2_rmse
 from resloco.residual.learned import F_SLOT, load_net
 
 NAMES = ["v_x", "v_y", "v_z", "w_x", "w_y", "w_z"]
@@ -24,8 +24,7 @@ def main(dataset: str, ckpts: list[str], seed: int = 0, val_fraction: float = 0.
     ep, tick = d["episode"][order], d["tick"][order]
     obs[:, F_SLOT] = 0.0
     episodes = np.unique(ep)
-    rng = np.random.default_rng(seed)
-    val = np.isin(ep, rng.choice(episodes, size=max(1, int(round(val_fraction * episodes.size))), replace=False))
+    val = np.isin(ep, heldout_episodes(np.random.default_rng(seed), episodes, val_fraction))
     o, y, e, t = obs[val], lab[val], ep[val], tick[val]
     last = np.r_[e[1:] != e[:-1], True]
     length, to_end = np.zeros_like(t), np.zeros_like(t)

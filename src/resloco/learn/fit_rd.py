@@ -124,6 +124,11 @@ def closed_loop_predict(net, obs: np.ndarray, ep: np.ndarray, history: int, chun
     return pred
 
 
+def heldout_episodes(rng, episodes: np.ndarray, fraction: float) -> np.ndarray:
+    """The held-out split by episode: ``fraction`` of ``episodes`` (at least one), drawn from ``rng``."""
+    return rng.choice(episodes, size=max(1, int(round(fraction * episodes.size))), replace=False)
+
+
 def previous_in_episode(values: np.ndarray, ep: np.ndarray) -> np.ndarray:
     """values shifted by one row within each episode (zeros at an episode's first row)."""
     out = np.zeros_like(values)
@@ -158,7 +163,7 @@ def fit_rd(cfg: FitConfig, out: str, resume: bool = False, progress: bool = True
         episodes = np.unique(ep)
     if episodes.size < 2:
         raise ValueError(f"dataset {cfg.dataset!r} has {episodes.size} episode(s); fit-rd needs at least 2")
-    val_eps = rng.choice(episodes, size=max(1, int(round(cfg.val_fraction * episodes.size))), replace=False)
+    val_eps = heldout_episodes(rng, episodes, cfg.val_fraction)
     is_val = np.isin(ep, val_eps)
     tr_rows, va_rows = np.flatnonzero(~is_val), np.flatnonzero(is_val)
     write_json(os.path.join(out, "config.json"), {"fit": cfg, "git": git_revision(), "seed": cfg.seed})

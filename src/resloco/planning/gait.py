@@ -62,15 +62,30 @@ class GaitScheduler:
         self.held = np.zeros(num_envs)
         """Time spent settling since the last reset (s)."""
         self.rate_residual = np.zeros((num_envs, 4))
-        """Extra phase rate (1/s) the residual footstep module sets (δΦ per control tick / tick period).
-        It only shapes the planning quantities (:attr:`time_left`, :meth:`effective_duration`, the contact
-        plan); :meth:`step` applies δΦ itself."""
         self.reset()
+
+    @property
+    def rate_residual(self) -> np.ndarray:
+        """Extra phase rate (1/s) the residual footstep module sets (δΦ per control tick / tick period),
+        shape (N, 4). It only shapes the planning quantities (:attr:`time_left`,
+        :meth:`effective_duration`, the contact plan); :meth:`step` applies δΦ itself. Set it whole: the
+        effective durations are computed once here, not on every 1 kHz tick."""
+        return self._rate_residual
+
+    @rate_residual.setter
+    def rate_residual(self, rate: np.ndarray) -> None:
+        self._rate_residual = np.array(rate, dtype=float)
+        r = self._rate_residual
+        t_st, t_sw = self.cfg.t_stance, self.cfg.t_swing
+        self._dur_stance = 1.0 / np.maximum(1.0 / t_st + r, 0.2 / t_st)
+        self._dur_swing = 1.0 / np.maximum(1.0 / t_sw + r, 0.2 / t_sw)
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Put the selected envs (all if ``mask`` is None) at the start of the gait cycle."""
         mask = np.ones(self.num_envs, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
-        self.rate_residual[mask] = 0.0
+        rate = self.rate_residual.copy()
+        rate[mask] = 0.0
+        self.rate_residual = rate
         offsets = GAITS[self.cfg.name]
         if offsets is None:
             self.phase[mask] = 0.0
@@ -100,8 +115,7 @@ class GaitScheduler:
     def effective_duration(self, stance: bool | np.ndarray) -> np.ndarray:
         """Duration of a stance (or swing) segment at the phase rate now in force, nominal + residual:
         1 / (1/T + rate_residual), the rate kept above a fifth of the nominal one. Shape: (N, 4)."""
-        T = np.where(stance, self.cfg.t_stance, self.cfg.t_swing)
-        return 1.0 / np.maximum(1.0 / T + self.rate_residual, 0.2 / T)
+        return np.where(stance, self._dur_stance, self._dur_swing)
 
     @property
     def time_left(self) -> np.ndarray:
