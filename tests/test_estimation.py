@@ -97,10 +97,18 @@ def test_kf_ignores_swing_leg():
     P, V = _run_kf(kf, [tr], np.array([[0.0, 1.0, 1.0, 1.0]]))
     assert np.abs(V[:, 0] - tr["v"]).max() < 0.01
     assert np.abs(P[-1, 0] - tr["p"][-1]).max() < 0.005
-    # the same data with FL trusted is visibly corrupted (so the check above is meaningful)
+    # the same data with FL trusted is visibly corrupted without slip rejection (so the check above is
+    # meaningful); with it (the default gate) the moving "stance" foot is mostly rejected
+    bad = LinearKF(1, dt=DT, slip_gate=None)
+    bad.reset(tr["p"][:1] - DT * tr["v"][:1], tr["v"][:1], tr["feet"][None])
+    _, V_bad = _run_kf(bad, [tr], np.ones((1, 4)))
+    err_bad = np.abs(V_bad[:, 0] - tr["v"]).max()
+    assert err_bad > 0.1
     kf.reset(tr["p"][:1] - DT * tr["v"][:1], tr["v"][:1], tr["feet"][None])
-    _, V_bad = _run_kf(kf, [tr], np.ones((1, 4)))
-    assert np.abs(V_bad[:, 0] - tr["v"]).max() > 0.1
+    _, V_gated = _run_kf(kf, [tr], np.ones((1, 4)))
+    assert np.abs(V_gated[:, 0] - tr["v"]).max() < 0.5 * err_bad
+    with pytest.raises(ValueError, match="slip_gate"):
+        LinearKF(1, slip_gate=-1.0)
 
 
 def test_kf_no_drift_with_noisy_sensors():

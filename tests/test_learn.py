@@ -219,3 +219,27 @@ def test_payload_position_is_drawn_per_episode_within_its_range():
     assert tuple(w.model.body_pos[w.payload_id]) != pos[0]  # a fresh draw for the new episode
     centre = ResidualFootstepEnv(EnvConfig(num_envs=2, seed=3, ranges=FLAT, level=1.0, payload_pos_range=(0.0, 0.0)))
     assert all(tuple(w.model.body_pos[w.payload_id]) == (0.0, 0.0, 0.05) for w in centre.sim.worlds)
+
+
+def test_phase_bias_starts_a_fresh_run_there_and_shifts_a_resumed_one(tmp_path):
+    cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=1, ranges=FLAT),
+                      ppo=PPOConfig(num_steps_per_env=4, critic_warmup=1, phase_init_bias=0.5), iterations=1,
+                      workers=1, save_every=1)
+    out = str(tmp_path / "run")
+    train(cfg, out, progress=False)
+    b0 = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)["actor_state_dict"]["mlp.4.bias"].clone()
+    assert torch.allclose(b0[12:16], torch.full((4,), 0.5)) and torch.all(b0[:12] == 0.0)
+    # resume with a shift: added to the loaded phase means, and the actor stays frozen for critic_warmup
+    train(replace(cfg, iterations=2), out, resume=True, progress=False, phase_shift=-0.25)
+    b1 = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)["actor_state_dict"]["mlp.4.bias"]
+    assert torch.allclose(b1[12:16], b0[12:16] - 0.25) and torch.equal(b1[:12], b0[:12])
+    # reset the head: the foothold outputs start near zero again, the phase mean at the given bias
+    torch.manual_seed(0)
+    ck = os.path.join(out, "checkpoint.pt")
+    c = torch.load(ck, weights_only=False)
+    c["actor_state_dict"]["mlp.4.weight"] += 1.0
+    torch.save(c, ck)
+    train(replace(cfg, iterations=3), out, resume=True, progress=False, phase_shift=0.5, reset_head=True)
+    sd = torch.load(ck, weights_only=False)["actor_state_dict"]
+    assert float(sd["mlp.4.weight"].abs().max()) < 0.01
+    assert torch.allclose(sd["mlp.4.bias"], torch.tensor([0.0] * 12 + [0.5] * 4))

@@ -96,6 +96,8 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--policy", default=None)
     e.add_argument("--out", default="runs/eval")
     e.add_argument("--jobs", type=int, default=1, help="processes (the results do not depend on it)")
+    e.add_argument("--cmd-ramp", type=float, default=1.0,
+                   help="seconds over which each command ramps in (default 1.0, as in training)")
 
     t = sub.add_parser("train", help="train the residual footstep policy with PPO (rsl-rl-lib)")
     t.add_argument("--out", default="runs/train")
@@ -109,6 +111,12 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--init-std", type=float, default=0.05, help="initial action noise of the policy")
     t.add_argument("--phase-std", type=float, default=None,
                    help="noise of the four phase actions (fresh run: default 0.3; --resume: reset it to this)")
+    t.add_argument("--phase-bias", type=float, default=0.0,
+                   help="mean of the four phase actions (fresh run: their initial value; --resume: added to the "
+                        "loaded policy's, then --critic-warmup critic-only iterations)")
+    t.add_argument("--reset-head", action="store_true",
+                   help="with --resume: re-initialise the actor's output layer (near-zero residual) before "
+                        "--phase-bias, then --critic-warmup critic-only iterations")
     t.add_argument("--critic-warmup", type=int, default=25, help="first iterations that train the critic only")
     t.add_argument("--lr-schedule", default="fixed", help="fixed (Table IV's 5e-4) | adaptive (rsl_rl's KL-driven)")
     t.add_argument("--no-curriculum", action="store_true", help="train on the full Table I ranges from the start")
@@ -273,11 +281,17 @@ def cmd_train(a) -> int:
         raise ValueError(f"--lr-schedule {a.lr_schedule!r} is not known; allowed: fixed, adaptive")
     if a.phase_std is not None and not a.phase_std > 0:
         raise ValueError(f"--phase-std {a.phase_std} must be > 0")
+    if a.reset_head and not a.resume:
+        raise ValueError("--reset-head needs --resume (a fresh run's output layer starts near zero anyway)")
+    if not -1.0 <= a.phase_bias <= 1.0:
+        raise ValueError(f"--phase-bias {a.phase_bias} is out of range; allowed: -1 to 1")
     ppo = PPOConfig(init_std=a.init_std, critic_warmup=a.critic_warmup, schedule=a.lr_schedule,
+                    phase_init_bias=0.0 if a.resume else a.phase_bias,
                     **({} if a.phase_std is None else {"phase_init_std": a.phase_std}))
     res = train(TrainConfig(env=env, iterations=a.iterations, workers=a.workers, save_every=a.save_every,
                             seed=a.seed, curriculum=cur, ppo=ppo), a.out, resume=a.resume, progress=True,
-                phase_std=a.phase_std if a.resume else None)
+                phase_std=a.phase_std if a.resume else None, phase_shift=a.phase_bias if a.resume else 0.0,
+                reset_head=a.reset_head)
     print(json.dumps(res, indent=1))
     return 0
 
@@ -292,8 +306,10 @@ def cmd_eval(a) -> int:
         raise ValueError(f"--episodes {a.episodes} must be >= 1")
     if a.jobs < 1:
         raise ValueError(f"--jobs {a.jobs} must be >= 1")
+    if not a.cmd_ramp >= 0:
+        raise ValueError(f"--cmd-ramp {a.cmd_ramp} must be >= 0 (seconds)")
     evaluate(names, out=a.out, seed=a.seed, n=a.episodes, policy=a.policy, rd_checkpoint=a.rd_checkpoint,
-             jobs=a.jobs)
+             jobs=a.jobs, cmd_ramp=a.cmd_ramp)
     return 0
 
 

@@ -16,15 +16,22 @@ from resloco.experiments.report import write_json
 from resloco.sim.randomize import RandomizationRanges, sample_batch
 from resloco.sim.world import WorldConfig
 
+EVAL_CMD_RAMP = 1.0
+"""Seconds over which each episode's command ramps in: the training env's ``EnvConfig.cmd_ramp``."""
+
 
 def eval_set(seed: int = 1000, n: int = 200, duration: float = 10.0,
-             ranges: RandomizationRanges = RandomizationRanges()) -> list[EpisodeConfig]:
+             ranges: RandomizationRanges = RandomizationRanges(), cmd_ramp: float = EVAL_CMD_RAMP
+             ) -> list[EpisodeConfig]:
+    if not cmd_ramp >= 0:
+        raise ValueError(f"cmd_ramp {cmd_ramp} must be >= 0 (seconds)")
     eps = []
     for p in sample_batch(seed, n, ranges):
         world = WorldConfig(terrain=p.terrain, friction=float(p.friction), payload_mass=float(p.payload_mass),
                             payload_pos=(0.0, 0.0, 0.05), com_offset=tuple(float(v) for v in p.com_offset))
         eps.append(EpisodeConfig(world=world, cmd=tuple(float(v) for v in p.cmd), duration=duration,
-                                 init_rpy=tuple(float(v) for v in p.init_rpy), init_dz=float(p.init_dz)))
+                                 init_rpy=tuple(float(v) for v in p.init_rpy), init_dz=float(p.init_dz),
+                                 cmd_ramp=cmd_ramp))
     return eps
 
 
@@ -90,7 +97,7 @@ def paired_comparisons(result: dict) -> dict:
 
 def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-all"), out: str = "runs/eval", seed: int = 1000,
              n: int = 200, batch: int = 50, policy: str | None = None, rd_checkpoint: str | None = None,
-             jobs: int = 1, duration: float = 10.0) -> dict:
+             jobs: int = 1, duration: float = 10.0, cmd_ramp: float = EVAL_CMD_RAMP) -> dict:
     """Each entry of ``controllers`` is a variant "controller[:rd[:estimator]]". The set is cut into
     batches of ``batch`` episodes; ``jobs`` > 1 runs the (variant, batch) pieces in that many processes.
     The pieces are the same either way, so the results do not depend on ``jobs``."""
@@ -98,7 +105,7 @@ def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-all"), out: str = "runs
         raise ValueError(f"jobs {jobs} must be >= 1")
     variants = [parse_variant(c) for c in controllers]
     os.makedirs(out, exist_ok=True)
-    eps = eval_set(seed, n, duration)
+    eps = eval_set(seed, n, duration, cmd_ramp=cmd_ramp)
     tasks = [(v, eps[i:i + batch], policy, rd_checkpoint, jobs == 1) for v in variants for i in range(0, n, batch)]
     if jobs == 1:
         parts = [_run_batch(t) for t in tasks]
@@ -127,7 +134,8 @@ def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-all"), out: str = "runs
     f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
     pct = lambda v: "-" if v is None else f"{100 * v:.0f} %"  # noqa: E731
     counts = [int(m.sum()) for m in bands.values()]
-    lines = [f"Held-out set: {n} episodes (seed {seed}) of {duration:g} s drawn from Table I.", "",
+    lines = [f"Held-out set: {n} episodes (seed {seed}) of {duration:g} s drawn from Table I, "
+             f"commands ramped in over {cmd_ramp:g} s.", "",
              "| controller | success rate | mean rms_vel_error | median rms_vel_error |", "| --- | --- | --- | --- |"]
     for name, r in result.items():
         lines.append(f"| {name} | {100 * r['success_rate']:.1f} % | {f(r['rms_vel_error_mean'])} | "

@@ -53,6 +53,9 @@ class PPOConfig:
     foothold noise is not (a tick's δΦ moves a switch by at most 2.4 ms at 0.3), and a speed-up only pays
     off when held over a whole segment, so it needs the wider noise to be found; with 0.05 on every
     action the fifth run's phase residuals never left zero."""
+    phase_init_bias: float = 0.0
+    """Initial mean of the four phase actions (in [−1, 1] before scaling; 0.5 runs the gait 1.6x as fast).
+    A fresh run's output layer starts near zero (``last_layer_scale``), so this is where it starts."""
     critic_warmup: int = 25
     """PPO iterations at the start in which only the critic learns (the actor stays the near-zero
     residual): with an untrained critic the advantages are noise, and the actor's random walk in the
@@ -187,8 +190,13 @@ def make_env(cfg: TrainConfig):
 
 
 def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = True,
-          phase_std: float | None = None) -> dict:
-    """``phase_std``: on ``resume``, set the loaded policy's phase-action noise to this (None keeps it)."""
+          phase_std: float | None = None, phase_shift: float = 0.0, reset_head: bool = False) -> dict:
+    """``phase_std``: on ``resume``, set the loaded policy's phase-action noise to this (None keeps it).
+    ``phase_shift``: on ``resume``, add this to the loaded policy's mean phase actions (its output bias),
+    then train the critic alone for ``cfg.ppo.critic_warmup`` iterations, since its values were learned for
+    the unshifted policy. ``reset_head``: on ``resume``, first re-initialise the actor's output layer as a
+    fresh run does (near-zero residual; the hidden layers, the observation normaliser, the action noise
+    and the critic are kept), also followed by the critic-only iterations."""
     from rsl_rl.runners import OnPolicyRunner
 
     os.makedirs(out, exist_ok=True)
@@ -220,10 +228,22 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
         start = runner.current_learning_iteration + 1
         if phase_std is not None:
             _set_phase_std(runner.alg.actor, phase_std)
+        warm_until = cfg.ppo.critic_warmup  # counted from the run's first iteration
+        if reset_head:
+            last = [m for m in runner.alg.actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+            last.reset_parameters()
+            _small_last_layer(runner.alg.actor, cfg.ppo.last_layer_scale)
+        if phase_shift:
+            _shift_phase_bias(runner.alg.actor, phase_shift)
+        if reset_head or phase_shift:
+            warm_until = start + cfg.ppo.critic_warmup
     else:
         _small_last_layer(runner.alg.actor, cfg.ppo.last_layer_scale)
         if cfg.ppo.phase_init_std is not None:
             _set_phase_std(runner.alg.actor, cfg.ppo.phase_init_std)
+        if cfg.ppo.phase_init_bias:
+            _shift_phase_bias(runner.alg.actor, cfg.ppo.phase_init_bias)
+        warm_until = cfg.ppo.critic_warmup
     curve_path = os.path.join(out, "curve.csv")
     rows = _read_curve(curve_path) if resume else []
     rows = [r for r in rows if int(r["iteration"]) < start]
@@ -245,7 +265,7 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
     try:
         for it in range(start, cfg.iterations):
             t_it = time.time()
-            losses = _iteration(runner, env, cfg.ppo.num_steps_per_env, freeze_actor=it < cfg.ppo.critic_warmup)
+            losses = _iteration(runner, env, cfg.ppo.num_steps_per_env, freeze_actor=it < warm_until)
             stats = env.stats.pop()
             dt = time.time() - t_it
             hazard = stats.pop("falls_per_step") * cfg.env.episode_length
@@ -296,6 +316,13 @@ def _small_last_layer(actor, scale: float) -> None:
     with torch.no_grad():
         last.weight.mul_(scale)
         last.bias.zero_()
+
+
+def _shift_phase_bias(actor, shift: float) -> None:
+    """Add ``shift`` to the mean of the four phase actions (the output layer's last four biases)."""
+    last = [m for m in actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():
+        last.bias[12:16] += shift
 
 
 def _set_phase_std(actor, std: float) -> None:
