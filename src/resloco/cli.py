@@ -118,6 +118,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="with --resume: re-initialise the actor's output layer (near-zero residual) before "
                         "--phase-bias, then --critic-warmup critic-only iterations")
     t.add_argument("--critic-warmup", type=int, default=25, help="first iterations that train the critic only")
+    t.add_argument("--lr", type=float, default=5e-4,
+                   help="PPO learning rate (Table IV: 5e-4); on --resume it replaces the checkpoint's")
     t.add_argument("--lr-schedule", default="fixed", help="fixed (Table IV's 5e-4) | adaptive (rsl_rl's KL-driven)")
     t.add_argument("--no-curriculum", action="store_true", help="train on the full Table I ranges from the start")
     t.add_argument("--curriculum-start", type=float, default=0.2, help="first curriculum level, in [0, 1]")
@@ -285,7 +287,9 @@ def cmd_train(a) -> int:
         raise ValueError("--reset-head needs --resume (a fresh run's output layer starts near zero anyway)")
     if not -1.0 <= a.phase_bias <= 1.0:
         raise ValueError(f"--phase-bias {a.phase_bias} is out of range; allowed: -1 to 1")
-    ppo = PPOConfig(init_std=a.init_std, critic_warmup=a.critic_warmup, schedule=a.lr_schedule,
+    if not a.lr > 0:
+        raise ValueError(f"--lr {a.lr} must be > 0")
+    ppo = PPOConfig(init_std=a.init_std, critic_warmup=a.critic_warmup, schedule=a.lr_schedule, learning_rate=a.lr,
                     phase_init_bias=0.0 if a.resume else a.phase_bias,
                     **({} if a.phase_std is None else {"phase_init_std": a.phase_std}))
     res = train(TrainConfig(env=env, iterations=a.iterations, workers=a.workers, save_every=a.save_every,

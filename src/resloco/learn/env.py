@@ -5,8 +5,8 @@ One env step is one 100 Hz control tick: the policy's residual is applied, then 
 
 Action (16), in [−1, 1] after clipping, scaled to
     δp_res (4 × 3, yaw-aligned frame) = a[0:12] · ``dp_scale`` (default ±(0.10, 0.10, 0.03) m),
-    δΦ_res (4)                         = a[12:16] · ``dphi_scale`` (default ±0.02 per tick, i.e. the
-    phase can run up to 3x faster or stop entirely).
+    δΦ_res (4)                         = a[12:16] · ``dphi_scale`` (default ±0.02 per tick; the nominal
+    0.3 s segment advances 0.033 per tick, so the phase runs at 0.4x to 1.6x the nominal rate).
 Observation (113), DESIGN §1: command (3), roll/pitch/yaw (3), body rate (3), joint positions and
 velocities at k, k−1, k−2 (72), heuristic footholds in the yaw-aligned frame relative to the trunk (12),
 phases (4), planned contact flags (4), joint torques (12). The actor normalises them empirically.

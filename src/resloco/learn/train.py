@@ -54,7 +54,7 @@ class PPOConfig:
     off when held over a whole segment, so it needs the wider noise to be found; with 0.05 on every
     action the fifth run's phase residuals never left zero."""
     phase_init_bias: float = 0.0
-    """Initial mean of the four phase actions (in [−1, 1] before scaling; 0.5 runs the gait 1.6x as fast).
+    """Initial mean of the four phase actions (in [−1, 1] before scaling; 0.5 runs the gait 1.3x as fast).
     A fresh run's output layer starts near zero (``last_layer_scale``), so this is where it starts."""
     critic_warmup: int = 25
     """PPO iterations at the start in which only the critic learns (the actor stays the near-zero
@@ -226,6 +226,10 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
     if resume:
         runner.load(ckpt)
         start = runner.current_learning_iteration + 1
+        if cfg.ppo.schedule == "fixed":  # the configured rate, not the one saved with the optimizer
+            for g in runner.alg.optimizer.param_groups:
+                g["lr"] = cfg.ppo.learning_rate
+            runner.alg.learning_rate = cfg.ppo.learning_rate
         if phase_std is not None:
             _set_phase_std(runner.alg.actor, phase_std)
         warm_until = cfg.ppo.critic_warmup  # counted from the run's first iteration
