@@ -13,7 +13,11 @@ resloco experiment rd-compare --estimator kf --out results/rd_compare
 resloco experiment sweep --out results/sweep
 resloco experiment factors --controllers vanilla-mpc,res-dyn --episodes 50 --out results/factors
 resloco eval --controllers $ROB --episodes 200 --jobs 2 --out results/eval200
-if [ -d runs/rd_dataset_v6 ]; then python benchmarks/rd_r2_split.py runs/rd_dataset_v6 checkpoints/res_dynamics/checkpoint.pt; fi
+# the reference row: π_RF's starting point, a constant phase action of 0.5 and zero footholds
+mkdir -p runs
+python -c "from resloco.residual.footstep import write_constant_policy as w; w('runs/const_phase05.pt', 0.5)"
+resloco eval --controllers res-all --policy runs/const_phase05.pt --episodes 200 --jobs 2 --out results/eval200_const_phase
+if [ -d runs/rd_dataset_v67 ]; then python benchmarks/rd_r2_split.py runs/rd_dataset_v67 checkpoints/res_dynamics/checkpoint.pt; fi
 python benchmarks/speed_probe.py > results/speed_probe.txt
 resloco bench --json benchmarks/bench.json
 resloco bench train --json benchmarks/bench_train.json
