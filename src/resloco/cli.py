@@ -96,8 +96,8 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--policy", default=None)
     e.add_argument("--out", default="runs/eval")
     e.add_argument("--jobs", type=int, default=1, help="processes (the results do not depend on it)")
-    e.add_argument("--cmd-ramp", type=float, default=1.0,
-                   help="seconds over which each command ramps in (default 1.0, as in training)")
+    e.add_argument("--cmd-ramp", type=float, default=None,
+                   help="seconds over which each command ramps in (default: the training env's, 1 s)")
 
     t = sub.add_parser("train", help="train the residual footstep policy with PPO (rsl-rl-lib)")
     t.add_argument("--out", default="runs/train")
@@ -310,10 +310,8 @@ def cmd_eval(a) -> int:
         raise ValueError(f"--episodes {a.episodes} must be >= 1")
     if a.jobs < 1:
         raise ValueError(f"--jobs {a.jobs} must be >= 1")
-    if not a.cmd_ramp >= 0:
-        raise ValueError(f"--cmd-ramp {a.cmd_ramp} must be >= 0 (seconds)")
     evaluate(names, out=a.out, seed=a.seed, n=a.episodes, policy=a.policy, rd_checkpoint=a.rd_checkpoint,
-             jobs=a.jobs, cmd_ramp=a.cmd_ramp)
+             jobs=a.jobs, **({} if a.cmd_ramp is None else {"cmd_ramp": a.cmd_ramp}))
     return 0
 
 

@@ -232,22 +232,19 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
             runner.alg.learning_rate = cfg.ppo.learning_rate
         if phase_std is not None:
             _set_phase_std(runner.alg.actor, phase_std)
-        warm_until = cfg.ppo.critic_warmup  # counted from the run's first iteration
         if reset_head:
-            last = [m for m in runner.alg.actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
-            last.reset_parameters()
+            _last_linear(runner.alg.actor).reset_parameters()
             _small_last_layer(runner.alg.actor, cfg.ppo.last_layer_scale)
         if phase_shift:
             _shift_phase_bias(runner.alg.actor, phase_shift)
-        if reset_head or phase_shift:
-            warm_until = start + cfg.ppo.critic_warmup
     else:
         _small_last_layer(runner.alg.actor, cfg.ppo.last_layer_scale)
         if cfg.ppo.phase_init_std is not None:
             _set_phase_std(runner.alg.actor, cfg.ppo.phase_init_std)
         if cfg.ppo.phase_init_bias:
             _shift_phase_bias(runner.alg.actor, cfg.ppo.phase_init_bias)
-        warm_until = cfg.ppo.critic_warmup
+    # critic-only iterations: counted from the run's first iteration, or afresh after a changed head
+    warm_until = start + cfg.ppo.critic_warmup if resume and (reset_head or phase_shift) else cfg.ppo.critic_warmup
     curve_path = os.path.join(out, "curve.csv")
     rows = _read_curve(curve_path) if resume else []
     rows = [r for r in rows if int(r["iteration"]) < start]
@@ -312,11 +309,16 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
     return {"iterations": cfg.iterations, "wall_s": time.time() - t0, "curve": curve_path, "checkpoint": ckpt}
 
 
+def _last_linear(actor) -> torch.nn.Linear:
+    """The actor's output layer."""
+    return [m for m in actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+
+
 def _small_last_layer(actor, scale: float) -> None:
     """Shrink the actor's output layer so the initial residuals are ~0: a residual policy should start
     as the nominal controller. With the default initialisation the random mean residuals alone made the
     robot fall within ~2 s even on the easiest curriculum level."""
-    last = [m for m in actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+    last = _last_linear(actor)
     with torch.no_grad():
         last.weight.mul_(scale)
         last.bias.zero_()
@@ -324,9 +326,8 @@ def _small_last_layer(actor, scale: float) -> None:
 
 def _shift_phase_bias(actor, shift: float) -> None:
     """Add ``shift`` to the mean of the four phase actions (the output layer's last four biases)."""
-    last = [m for m in actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
     with torch.no_grad():
-        last.bias[12:16] += shift
+        _last_linear(actor).bias[12:16] += shift
 
 
 def _set_phase_std(actor, std: float) -> None:
