@@ -43,6 +43,25 @@ def test_factor_rows_rebuild_the_eval_set():
         with_factors(eps[0], ("wind",))
 
 
+def test_eval_set_with_the_training_disturbances():
+    from resloco.experiments.evaluate import eval_set
+
+    plain, dist = eval_set(1000, 30), eval_set(1000, 30, disturbances="train")
+    assert dist == eval_set(1000, 30, disturbances="train")  # seeded
+    assert all(e.world.pushes == () and e.world.payload_pos == (0.0, 0.0, 0.05) for e in plain)
+    # the same Table I draws, with the pushes and payload positions added
+    assert [(e.cmd, e.world.terrain, e.world.payload_mass) for e in dist] == \
+        [(e.cmd, e.world.terrain, e.world.payload_mass) for e in plain]
+    pushes = [p for e in dist for p in e.world.pushes]
+    assert 20 < len(pushes) < 70  # 0-3 per episode, 1.5 on average
+    assert all(np.hypot(*p.force[:2]) <= 80.0 and 0.1 <= p.duration <= 0.3 and 1.8 <= p.time <= 10.0
+               for p in pushes)
+    pos = np.array([e.world.payload_pos for e in dist])
+    assert np.abs(pos[:, 0]).max() <= 0.25 and np.abs(pos[:, 1]).max() <= 0.10 and np.abs(pos[:, 0]).max() > 0.1
+    with pytest.raises(ValueError, match="'wind' is not known; allowed: none, train"):
+        eval_set(1000, 2, disturbances="wind")
+
+
 def test_eval_jobs_do_not_change_results(tmp_path):
     from resloco.experiments.evaluate import evaluate
 

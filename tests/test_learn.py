@@ -84,6 +84,12 @@ def test_smoke_training_checkpoint_and_resume(tmp_path, workers):
     shares = time_breakdown(timing)
     assert all(0.0 <= v <= 1.0 for v in shares.values()), shares
     assert 0.99 < sum(v for k, v in shares.items() if not k.startswith("main")) < 1.01
+    from resloco.benchmarks import cpu_use
+
+    cpu = cpu_use(timing)
+    if workers > 1:  # user and system CPU of the processes, in cores: at most the machine's
+        assert set(cpu) == {"workers_user", "workers_system", "main_user", "main_system"}
+        assert cpu["workers_user"] > 0 and all(0 <= v <= (os.cpu_count() or 1) + 0.5 for v in cpu.values())
     with pytest.raises(ValueError, match="resume"):
         train(cfg, str(tmp_path / "empty"), resume=True, progress=False)
 
@@ -116,6 +122,23 @@ def test_resume_continues_the_curriculum_level(tmp_path):
     with open(os.path.join(out, "curve.csv")) as f:
         levels = [float(r["level"]) for r in csv.DictReader(f)]
     assert levels == pytest.approx([0.4, 0.5, 0.6])
+
+
+def test_validation_pass_keeps_the_best_policy(tmp_path):
+    cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=1, ranges=FLAT), ppo=PPOConfig(num_steps_per_env=4),
+                      iterations=2, workers=1, save_every=1, val_every=1, val_episodes=2, val_duration=1.5)
+    out = str(tmp_path / "run")
+    train(cfg, out, progress=False)
+    train(replace(cfg, iterations=3, val_every=2), out, resume=True, progress=False)
+    with open(os.path.join(out, "curve.csv")) as f:
+        rows = list(csv.DictReader(f))
+    val = [r["val_success"] for r in rows]
+    assert val[2] == "" and all(0.0 <= float(v) <= 1.0 for v in val[:2])  # iteration 2 is not a multiple of 2
+    best = torch.load(os.path.join(out, "best.pt"), weights_only=False)
+    assert best["iter"] == int(np.argmax([float(v) for v in val[:2]]))  # the first of the best
+    assert os.path.exists(os.path.join(out, "val", "eval.md"))
+    with pytest.raises(ValueError, match="val_disturbances='wind' is not known"):
+        replace(cfg, val_disturbances="wind")
 
 
 def test_critic_warmup_keeps_the_actor_then_releases_it(tmp_path):

@@ -68,6 +68,29 @@ def test_fit_rd_recovers_a_learnable_residual_and_resumes(tmp_path):
         fit_rd(cfg, str(tmp_path / "none"), resume=True, progress=False)
 
 
+def test_fit_rd_halves_the_rate_on_a_plateau_and_resume_can_set_it(tmp_path):
+    import csv
+
+    root = str(tmp_path / "ds")
+    _synthetic_dataset(root, episodes=40, ticks=40)
+    out = str(tmp_path / "fit")
+    cfg = FitConfig(dataset=root, history=1, epochs=6, samples_per_epoch=2_000, batch_size=256, lr=3e-2,
+                    val_fraction=0.2, closed_loop_episodes=8, patience=100, lr_plateau=1)
+    fit_rd(cfg, out, progress=False)
+    with open(os.path.join(out, "curve.csv")) as f:
+        rows = list(csv.DictReader(f))
+    lr = [float(r["lr"]) for r in rows]
+    val = [float(r["val_loss"]) for r in rows]
+    assert lr[0] == 3e-2
+    for k in range(1, len(rows)):
+        worse = val[k - 1] >= min(val[:k - 1], default=float("inf"))  # epoch k-1 did not improve
+        assert lr[k] == (lr[k - 1] / 2 if worse else lr[k - 1])
+    fit_rd(FitConfig(**{**cfg.__dict__, "epochs": 8}), out, resume=True, progress=False, resume_lr=1e-4)
+    with open(os.path.join(out, "curve.csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 8 and float(rows[6]["lr"]) == 1e-4
+
+
 def _zero_rd_checkpoint(path: str, history: int = 2) -> None:
     """A π_RD whose output is 0 everywhere (last layer zero): the learned module must then leave the
     nominal controller as it is."""

@@ -179,6 +179,7 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
         "terrain_mix": {k: kinds.count(k) for k in set(kinds)},
         "wall_s_including_start_up": float(wall),
         "where_the_time_goes": time_breakdown(timing),
+        "cpu_use_cores": cpu_use(timing),
     }
 
 
@@ -205,3 +206,18 @@ def time_breakdown(timing: dict) -> dict:
     if main.get("wall_s"):
         out["main process: PPO update share of its wall time"] = float(main["update_s"] / main["wall_s"])
     return out
+
+
+def cpu_use(timing: dict) -> dict:
+    """CPU seconds per wall second (cores kept busy) of the worker processes together and of the main
+    process, user and system apart; empty when the run had no worker processes."""
+    ws, main = timing["workers"], timing.get("main", {})
+    if not ws or "cpu_user_s" not in ws[0]:
+        return {}
+    span = max(w["wall_s"] for w in ws)
+    out = {"workers_user": sum(w["cpu_user_s"] for w in ws) / span,
+           "workers_system": sum(w["cpu_sys_s"] for w in ws) / span}
+    if "cpu_user_s" in main and main.get("wall_s"):
+        out["main_user"] = main["cpu_user_s"] / main["wall_s"]
+        out["main_system"] = main["cpu_sys_s"] / main["wall_s"]
+    return {k: float(v) for k, v in out.items()}

@@ -98,6 +98,8 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--jobs", type=int, default=1, help="processes (the results do not depend on it)")
     e.add_argument("--cmd-ramp", type=float, default=None,
                    help="seconds over which each command ramps in (default: the training env's, 1 s)")
+    e.add_argument("--disturbances", default="none",
+                   help="none (Table I only) | train (also the training env's pushes and payload positions)")
 
     t = sub.add_parser("train", help="train the residual footstep policy with PPO (rsl-rl-lib)")
     t.add_argument("--out", default="runs/train")
@@ -126,6 +128,13 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--dataset", default=None, help="collect the residual-dynamics dataset into this folder")
     t.add_argument("--dataset-max-samples", type=int, default=None, help="per worker")
     t.add_argument("--dataset-env-stride", type=int, default=1, help="record every k-th env only")
+    t.add_argument("--val-every", type=int, default=0,
+                   help="every N iterations, evaluate the policy as res-all on a validation set and keep the "
+                        "best in best.pt (0: never)")
+    t.add_argument("--val-episodes", type=int, default=100)
+    t.add_argument("--val-seed", type=int, default=2000, help="the validation set's seed (the eval's is 1000)")
+    t.add_argument("--val-disturbances", default="none",
+                   help="none | train: the validation set with the training env's pushes and payload positions")
 
     f = sub.add_parser("fit-rd", help="train π_RD (learned residual dynamics) on the collected dataset")
     f.add_argument("--dataset", default="runs/rd_dataset")
@@ -134,7 +143,10 @@ def _parser() -> argparse.ArgumentParser:
     f.add_argument("--epochs", type=int, default=40)
     f.add_argument("--samples-per-epoch", type=int, default=1_000_000)
     f.add_argument("--batch-size", type=int, default=4096)
-    f.add_argument("--lr", type=float, default=1e-3)
+    f.add_argument("--lr", type=float, default=None,
+                   help="Adam learning rate (default 1e-3); with --resume it replaces the saved rate")
+    f.add_argument("--lr-plateau", type=int, default=2,
+                   help="halve the rate after every N epochs without a better held-out loss; 0: fixed")
     f.add_argument("--feedback-noise", type=float, default=0.1)
     f.add_argument("--max-samples", type=int, default=None)
     f.add_argument("--no-feedback", action="store_true",
@@ -293,7 +305,9 @@ def cmd_train(a) -> int:
                     phase_init_bias=0.0 if a.resume else a.phase_bias,
                     **({} if a.phase_std is None else {"phase_init_std": a.phase_std}))
     res = train(TrainConfig(env=env, iterations=a.iterations, workers=a.workers, save_every=a.save_every,
-                            seed=a.seed, curriculum=cur, ppo=ppo), a.out, resume=a.resume, progress=True,
+                            seed=a.seed, curriculum=cur, ppo=ppo, val_every=a.val_every,
+                            val_episodes=a.val_episodes, val_seed=a.val_seed,
+                            val_disturbances=a.val_disturbances), a.out, resume=a.resume, progress=True,
                 phase_std=a.phase_std if a.resume else None, phase_shift=a.phase_bias if a.resume else 0.0,
                 reset_head=a.reset_head)
     print(json.dumps(res, indent=1))
@@ -311,7 +325,7 @@ def cmd_eval(a) -> int:
     if a.jobs < 1:
         raise ValueError(f"--jobs {a.jobs} must be >= 1")
     evaluate(names, out=a.out, seed=a.seed, n=a.episodes, policy=a.policy, rd_checkpoint=a.rd_checkpoint,
-             jobs=a.jobs, **({} if a.cmd_ramp is None else {"cmd_ramp": a.cmd_ramp}))
+             jobs=a.jobs, disturbances=a.disturbances, **({} if a.cmd_ramp is None else {"cmd_ramp": a.cmd_ramp}))
     return 0
 
 
@@ -321,9 +335,11 @@ def cmd_fit_rd(a) -> int:
     if not os.path.isdir(a.dataset):
         raise ValueError(f"--dataset {a.dataset!r} is not a folder; collect one with `resloco train --dataset DIR`")
     cfg = FitConfig(dataset=a.dataset, history=a.history, epochs=a.epochs, samples_per_epoch=a.samples_per_epoch,
-                    batch_size=a.batch_size, lr=a.lr, feedback_noise=a.feedback_noise, max_samples=a.max_samples,
-                    patience=a.patience, seed=a.seed, feedback=not a.no_feedback)
-    m = fit_rd(cfg, a.out, resume=a.resume, progress=sys.stderr.isatty())
+                    batch_size=a.batch_size, lr=1e-3 if a.lr is None else a.lr, feedback_noise=a.feedback_noise,
+                    max_samples=a.max_samples, patience=a.patience, seed=a.seed, feedback=not a.no_feedback,
+                    lr_plateau=a.lr_plateau)
+    m = fit_rd(cfg, a.out, resume=a.resume, progress=sys.stderr.isatty(),
+               resume_lr=a.lr if a.resume else None)
     print(json.dumps({k: m[k] for k in ("train_samples", "heldout_samples", "fit_seconds", "r2_teacher_forced",
                                         "r2_closed_loop")}, indent=1))
     return 0

@@ -20,15 +20,34 @@ EVAL_CMD_RAMP = 1.0
 """Seconds over which each episode's command ramps in: the training env's ``EnvConfig.cmd_ramp``."""
 
 
+DISTURBANCES = ("none", "train")
+"""``none``: Table I only, the payload at the trunk centre, no pushes (the held-out set). ``train``: also the
+training env's additions at full level, drawn per episode: 0-3 pushes of up to 80 N and the payload
+anywhere in ±0.25 m x ±0.10 m (``EnvConfig.max_pushes``, ``payload_pos_range``)."""
+
+
 def eval_set(seed: int = 1000, n: int = 200, duration: float = 10.0,
-             ranges: RandomizationRanges = RandomizationRanges(), cmd_ramp: float = EVAL_CMD_RAMP
-             ) -> list[EpisodeConfig]:
+             ranges: RandomizationRanges = RandomizationRanges(), cmd_ramp: float = EVAL_CMD_RAMP,
+             disturbances: str = "none") -> list[EpisodeConfig]:
     if not cmd_ramp >= 0:
         raise ValueError(f"cmd_ramp {cmd_ramp} must be >= 0 (seconds)")
+    if disturbances not in DISTURBANCES:
+        raise ValueError(f"disturbances {disturbances!r} is not known; allowed: {', '.join(DISTURBANCES)}")
     eps = []
-    for p in sample_batch(seed, n, ranges):
+    for i, p in enumerate(sample_batch(seed, n, ranges)):
+        pushes, payload_pos = (), (0.0, 0.0, 0.05)
+        if disturbances == "train":  # the training env's own draws (its generators, offsets and ranges)
+            from resloco.learn.env import EnvConfig
+            from resloco.sim.randomize import draw_payload_pos, draw_pushes, episode_rng
+
+            c = EnvConfig()
+            t0 = c.controller.gait.settle_time + cmd_ramp + 0.5
+            pushes = draw_pushes(episode_rng(seed + 104_729, i), t0, duration, c.max_pushes, c.push_force,
+                                 c.push_duration)
+            payload_pos = draw_payload_pos(episode_rng(seed + 224_737, i), *c.payload_pos_range)
         world = WorldConfig(terrain=p.terrain, friction=float(p.friction), payload_mass=float(p.payload_mass),
-                            payload_pos=(0.0, 0.0, 0.05), com_offset=tuple(float(v) for v in p.com_offset))
+                            payload_pos=payload_pos, com_offset=tuple(float(v) for v in p.com_offset),
+                            pushes=pushes)
         eps.append(EpisodeConfig(world=world, cmd=tuple(float(v) for v in p.cmd), duration=duration,
                                  init_rpy=tuple(float(v) for v in p.init_rpy), init_dz=float(p.init_dz),
                                  cmd_ramp=cmd_ramp))
@@ -97,7 +116,8 @@ def paired_comparisons(result: dict) -> dict:
 
 def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-all"), out: str = "runs/eval", seed: int = 1000,
              n: int = 200, batch: int = 50, policy: str | None = None, rd_checkpoint: str | None = None,
-             jobs: int = 1, duration: float = 10.0, cmd_ramp: float = EVAL_CMD_RAMP) -> dict:
+             jobs: int = 1, duration: float = 10.0, cmd_ramp: float = EVAL_CMD_RAMP,
+             disturbances: str = "none", verbose: bool = True) -> dict:
     """Each entry of ``controllers`` is a variant "controller[:rd[:estimator]]". The set is cut into
     batches of ``batch`` episodes; ``jobs`` > 1 runs the (variant, batch) pieces in that many processes.
     The pieces are the same either way, so the results do not depend on ``jobs``."""
@@ -105,8 +125,9 @@ def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-all"), out: str = "runs
         raise ValueError(f"jobs {jobs} must be >= 1")
     variants = [parse_variant(c) for c in controllers]
     os.makedirs(out, exist_ok=True)
-    eps = eval_set(seed, n, duration, cmd_ramp=cmd_ramp)
-    tasks = [(v, eps[i:i + batch], policy, rd_checkpoint, jobs == 1) for v in variants for i in range(0, n, batch)]
+    eps = eval_set(seed, n, duration, cmd_ramp=cmd_ramp, disturbances=disturbances)
+    bar = jobs == 1 and verbose
+    tasks = [(v, eps[i:i + batch], policy, rd_checkpoint, bar) for v in variants for i in range(0, n, batch)]
     if jobs == 1:
         parts = [_run_batch(t) for t in tasks]
     else:
@@ -135,7 +156,8 @@ def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-all"), out: str = "runs
     pct = lambda v: "-" if v is None else f"{100 * v:.0f} %"  # noqa: E731
     counts = [int(m.sum()) for m in bands.values()]
     lines = [f"Held-out set: {n} episodes (seed {seed}) of {duration:g} s drawn from Table I, "
-             f"commands ramped in over {cmd_ramp:g} s.", "",
+             f"commands ramped in over {cmd_ramp:g} s"
+             + (", with the training env's pushes and payload positions." if disturbances == "train" else "."), "",
              "| controller | success rate | mean rms_vel_error | median rms_vel_error |", "| --- | --- | --- | --- |"]
     for name, r in result.items():
         lines.append(f"| {name} | {100 * r['success_rate']:.1f} % | {f(r['rms_vel_error_mean'])} | "
@@ -154,5 +176,6 @@ def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-all"), out: str = "runs
     md = "\n".join(lines) + "\n"
     with open(os.path.join(out, "eval.md"), "w") as fh:
         fh.write(md)
-    print(md)
+    if verbose:
+        print(md)
     return result

@@ -32,7 +32,7 @@ from resloco.controllers import make_controller
 from resloco.planning.footstep import yaw_rotation
 from resloco.residual.learned import AccelerometerFilter, build_frame
 from resloco.sim.batch import BatchSim
-from resloco.sim.randomize import RandomizationRanges, episode_rng, sample_episode
+from resloco.sim.randomize import RandomizationRanges, draw_payload_pos, draw_pushes, episode_rng, sample_episode
 from resloco.sim.world import World, WorldConfig
 
 try:
@@ -141,20 +141,13 @@ class ResidualFootstepEnv(VecEnv):
 
     def _pushes(self, i: int) -> tuple:
         """Random pushes of env i's current episode (their own generator, so Table I draws are unchanged)."""
-        from resloco.sim.world import Push
-
         c = self.cfg
         if c.max_pushes <= 0 or c.push_force <= 0 or self.level <= 0:
             return ()
         rng = episode_rng(c.seed + 104_729, int(i * 1_000_003 + self._episode_count[i]))
         t0 = c.controller.gait.settle_time + c.cmd_ramp + 0.5
         t1 = c.episode_length * c.controller.mpc_period
-        out = []
-        for _ in range(int(rng.integers(0, c.max_pushes + 1))):
-            f, ang = rng.uniform(0.0, c.push_force * self.level), rng.uniform(0.0, 2.0 * np.pi)
-            out.append(Push(float(rng.uniform(t0, max(t0, t1))), (f * np.cos(ang), f * np.sin(ang), 0.0),
-                            float(rng.uniform(*c.push_duration))))
-        return tuple(out)
+        return draw_pushes(rng, t0, t1, c.max_pushes, c.push_force * self.level, c.push_duration)
 
     def _draw_payload_pos(self, i: int) -> tuple[float, float, float]:
         """Payload position of env i's current episode (its own generator: the Table I draws are unchanged)."""
@@ -162,8 +155,7 @@ class ResidualFootstepEnv(VecEnv):
         if hx <= 0 and hy <= 0:
             return (0.0, 0.0, 0.05)
         rng = episode_rng(self.cfg.seed + 224_737, int(i * 1_000_003 + self._episode_count[i]))
-        s = self.level
-        return (float(rng.uniform(-hx * s, hx * s)), float(rng.uniform(-hy * s, hy * s)), 0.05)
+        return draw_payload_pos(rng, hx * self.level, hy * self.level)
 
     def set_level(self, level: float) -> None:
         """Curriculum level for the episodes that start from now on."""

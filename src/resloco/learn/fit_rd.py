@@ -47,6 +47,11 @@ class FitConfig:
     val_fraction: float = 0.1
     patience: int = 5
     """Stop after this many epochs without a better held-out loss."""
+    lr_plateau: int = 2
+    """Halve the learning rate after every this many epochs without a better held-out loss (down to
+    ``lr_min``); 0 keeps it fixed. The held-out loss at a fixed 1e-3 is noisy from epoch to epoch; the
+    smaller steps let the fit settle into the minimum it was bouncing around."""
+    lr_min: float = 1e-5
     feedback_noise: float = 0.1
     feedback: bool = True
     """Keep the paper's f̂_{k−1} input. False zeroes its slots in training and deployment: the network then
@@ -62,6 +67,8 @@ class FitConfig:
     seed: int = 0
 
     def __post_init__(self):
+        if self.lr_plateau < 0 or not self.lr_min > 0:
+            raise ValueError(f"fit-rd lr_plateau={self.lr_plateau!r} must be >= 0 and lr_min={self.lr_min!r} > 0")
         for name in ("history", "epochs", "samples_per_epoch", "batch_size", "patience", "closed_loop_episodes"):
             v = getattr(self, name)
             if v < (0 if name == "history" else 1):
@@ -137,7 +144,9 @@ def previous_in_episode(values: np.ndarray, ep: np.ndarray) -> np.ndarray:
     return out
 
 
-def fit_rd(cfg: FitConfig, out: str, resume: bool = False, progress: bool = True) -> dict:
+def fit_rd(cfg: FitConfig, out: str, resume: bool = False, progress: bool = True,
+           resume_lr: float | None = None) -> dict:
+    """``resume_lr``: on ``resume``, set the optimizer's learning rate to this instead of the saved one."""
     import torch
 
     os.makedirs(out, exist_ok=True)
@@ -207,6 +216,10 @@ def fit_rd(cfg: FitConfig, out: str, resume: bool = False, progress: bool = True
         opt.load_state_dict(ck["optimizer"])
         start_epoch, best, stale, rows_log = ck["epoch"] + 1, ck["best"], ck["stale"], ck["curve"]
         rng = np.random.default_rng([cfg.seed, start_epoch])
+        if resume_lr is not None:
+            for g in opt.param_groups:
+                g["lr"] = resume_lr
+            stale = 0  # a new rate gets the full patience
 
     def save(path: str, epoch: int) -> None:
         payload = {"state_dict": net.state_dict(), "history": cfg.history, "hidden_dims": list(cfg.hidden_dims),
@@ -241,8 +254,12 @@ def fit_rd(cfg: FitConfig, out: str, resume: bool = False, progress: bool = True
         vl = val_loss()
         improved = vl < best
         best, stale = (vl, 0) if improved else (best, stale + 1)
+        lr_now = opt.param_groups[0]["lr"]
         rows_log.append({"epoch": epoch, "train_loss": tot / max(pick.size, 1), "val_loss": vl,
-                         "seconds": time.time() - t0})
+                         "seconds": time.time() - t0, "lr": lr_now})
+        if cfg.lr_plateau and stale and stale % cfg.lr_plateau == 0:
+            for g in opt.param_groups:
+                g["lr"] = max(g["lr"] * 0.5, min(cfg.lr_min, g["lr"]))
         if improved:
             save(best_path, epoch)
         save(last_path, epoch)
@@ -286,7 +303,8 @@ def fit_rd(cfg: FitConfig, out: str, resume: bool = False, progress: bool = True
 def _write_curve(out: str, rows: list[dict]) -> None:
     def w(tmp):
         with open(tmp, "w", newline="") as f:
-            wr = csv.DictWriter(f, fieldnames=list(rows[0]))
+            names = list(dict.fromkeys(k for r in rows for k in r))  # rows from before a resume may lack "lr"
+            wr = csv.DictWriter(f, fieldnames=names, restval="")
             wr.writeheader()
             wr.writerows(rows)
 
@@ -303,7 +321,14 @@ def _write_curve(out: str, rows: list[dict]) -> None:
     ax.set_xlabel("epoch")
     ax.set_ylabel("MSE (standardised f̂)")
     ax.set_yscale("log")
-    ax.legend()
+    lr = [(r["epoch"], r["lr"]) for r in rows if r.get("lr") not in (None, "")]
+    if lr:
+        ax2 = ax.twinx()
+        ax2.step(*zip(*lr), where="post", color="0.6", lw=1, ls="--", label="learning rate")
+        ax2.set_yscale("log")
+        ax2.set_ylabel("learning rate", color="0.4")
+        ax.plot([], [], color="0.6", lw=1, ls="--", label="learning rate (right)")
+    ax.legend(loc="center right")
     ax.set_title("π_RD supervised fit")
     fig.tight_layout()
     atomic_write(os.path.join(out, "curve.png"), lambda tmp: fig.savefig(tmp, dpi=100, format="png"))

@@ -130,6 +130,27 @@ class TrainConfig:
     workers: int = 2
     save_every: int = 5
     seed: int = 0
+    val_every: int = 0
+    """Every this many iterations, evaluate the deterministic policy as ``res-all`` on a fixed validation
+    set (``resloco eval``'s draw with ``val_seed``) and keep the best in ``best.pt``; 0 disables. The
+    training return is not the eval's success: it is measured on the noisy policy, includes pushes and
+    off-centre payloads, and rewards tracking, so a run can improve its return while it loses on the eval."""
+    val_episodes: int = 100
+    val_seed: int = 2000
+    """The validation set's seed (the held-out eval uses 1000, training draws its own)."""
+    val_duration: float = 10.0
+    val_disturbances: str = "none"
+    """``resloco eval --disturbances``: none (Table I only) or train (also pushes and payload positions)."""
+
+    def __post_init__(self):
+        from resloco.experiments.evaluate import DISTURBANCES
+
+        if self.val_every < 0 or self.val_episodes < 1 or not self.val_duration > 0:
+            raise ValueError(f"train val_every={self.val_every!r} (>= 0), val_episodes={self.val_episodes!r} (>= 1) "
+                             f"and val_duration={self.val_duration!r} (> 0) are not all valid")
+        if self.val_disturbances not in DISTURBANCES:
+            raise ValueError(f"train val_disturbances={self.val_disturbances!r} is not known; allowed: "
+                             f"{', '.join(DISTURBANCES)}")
 
 
 class _EpisodeStats:
@@ -261,7 +282,13 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
         from tqdm import tqdm
 
         bar = tqdm(total=cfg.iterations, initial=start, desc="PPO", unit="it")
+    val_best = max((float(r["val_success"]) for r in rows if r.get("val_success", "") != ""), default=-1.0)
     t0 = time.time()
+    import resource
+
+    from resloco.learn.workers import cpu_since
+
+    cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     update_total = 0.0
     try:
         for it in range(start, cfg.iterations):
@@ -282,6 +309,17 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(ret=f"{stats['mean_return']:.1f}", hazard=f"{hazard:.2f}", level=f"{level:.2f}")
+            if cfg.val_every and (it + 1) % cfg.val_every == 0:
+                t_val = time.time()
+                val = _validate(runner, cfg, out, it)
+                rows[-1].update(val_success=val["success_rate"], val_rms_vel_error=val["rms_vel_error_mean"],
+                                val_s=time.time() - t_val)
+                if val["success_rate"] > val_best:
+                    val_best = val["success_rate"]
+                    _save(runner, os.path.join(out, "best.pt"), it)
+                if bar is not None:
+                    bar.write(f"iteration {it}: validation success {100 * val['success_rate']:.1f} % "
+                              f"(best {100 * val_best:.1f} %)")
             new_level = cfg.curriculum.next_level(level, hazard)
             if new_level != level:
                 level = new_level
@@ -297,7 +335,7 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
             tm = env.env.timing_summary()
             write_json(os.path.join(out, "timing.json"), {
                 "workers": tm if isinstance(tm, list) else [{**tm, "wall_s": time.time() - t0}],
-                "main": {"wall_s": time.time() - t0, "update_s": update_total}})
+                "main": {"wall_s": time.time() - t0, "update_s": update_total, **cpu_since(cpu0)}})
         except Exception:  # noqa: BLE001 - a report, never a reason to lose the run's files
             pass
         if hasattr(env.env, "close"):
@@ -365,6 +403,19 @@ def _iteration(runner, env, num_steps: int, freeze_actor: bool = False) -> dict:
     return losses
 
 
+def _validate(runner, cfg: TrainConfig, out: str, it: int) -> dict:
+    """The current policy as res-all on the validation set (deterministic: the actor's mean)."""
+    from resloco.experiments.evaluate import evaluate
+
+    path = os.path.join(out, "val_policy.pt")
+    _save(runner, path, it)
+    res = evaluate(("res-all",), out=os.path.join(out, "val"), seed=cfg.val_seed, n=cfg.val_episodes,
+                   policy=path, jobs=max(1, min(cfg.workers, cfg.val_episodes)), duration=cfg.val_duration,
+                   disturbances=cfg.val_disturbances, batch=-(-cfg.val_episodes // max(1, cfg.workers)),
+                   verbose=False)
+    return res["res-all"]
+
+
 def _save(runner, path: str, it: int) -> None:
     runner.current_learning_iteration = it
     atomic_write(path, lambda tmp: runner.save(tmp))
@@ -401,11 +452,14 @@ def plot_curve(out: str) -> str | None:
 
     steps = np.array([float(r["policy_steps"]) for r in rows]) / 1e6
     panels = [("mean_return", "mean episode return"), ("mean_episode_length", "mean episode length (ticks)"),
-              ("fall_hazard", "falls per 1000 env steps"), ("level", "curriculum level")]
-    panels = [(k, lab) for k, lab in panels if k in rows[-1]]
+              ("fall_hazard", "falls per 1000 env steps"), ("level", "curriculum level"),
+              ("val_success", "validation success")]
+    panels = [(k, lab) for k, lab in panels if any(r.get(k, "") != "" for r in rows)]
     fig, axs = plt.subplots(len(panels), 1, figsize=(7, 2.2 * len(panels) + 0.5), sharex=True)
     for ax, (key, label) in zip(np.atleast_1d(axs), panels):
-        ax.plot(steps, [float(r[key]) if r.get(key, "") != "" else np.nan for r in rows], lw=1)
+        y = np.array([float(r[key]) if r.get(key, "") != "" else np.nan for r in rows])
+        ok = ~np.isnan(y)  # validation rows are sparse: join their points
+        ax.plot(steps[ok], y[ok], lw=1, marker="o" if key == "val_success" else None, ms=3)
         ax.set_ylabel(label)
     axs[-1].set_xlabel("policy steps (millions)")
     axs[0].set_title(f"PPO for π_RF: {os.path.basename(os.path.abspath(out))}")

@@ -7,6 +7,7 @@ process only concatenates numpy arrays (and runs the PPO update while the worker
 from __future__ import annotations
 
 import multiprocessing as mp
+import resource
 import time
 from dataclasses import replace
 
@@ -27,11 +28,13 @@ def _worker(conn, cfg: EnvConfig) -> None:
     env = ResidualFootstepEnv(cfg)
     conn.send(env.obs.copy())
     first_step = None
+    cpu0 = None
     while True:
         cmd, arg = conn.recv()
         if cmd == "step":
             if first_step is None:
                 first_step = time.perf_counter()
+                cpu0 = resource.getrusage(resource.RUSAGE_SELF)
             obs, rew, done, extras = env.step(torch.from_numpy(arg))
             conn.send((obs["policy"].numpy(), rew.numpy(), done.numpy(), extras["time_outs"].numpy(),
                        {k: float(v) for k, v in extras["log"].items()}))
@@ -39,12 +42,20 @@ def _worker(conn, cfg: EnvConfig) -> None:
             env.set_level(arg)
         elif cmd == "timing":
             alive = 0.0 if first_step is None else time.perf_counter() - first_step
-            conn.send({**env.timing_summary(), "wall_s": alive})
+            conn.send({**env.timing_summary(), "wall_s": alive, **cpu_since(cpu0)})
         elif cmd == "close":
             if env.dataset is not None:
                 env.dataset.flush()
             conn.close()
             return
+
+
+def cpu_since(r0) -> dict:
+    """User and system CPU seconds of this process since the rusage snapshot r0 (zeros if None)."""
+    if r0 is None:
+        return {"cpu_user_s": 0.0, "cpu_sys_s": 0.0}
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return {"cpu_user_s": r.ru_utime - r0.ru_utime, "cpu_sys_s": r.ru_stime - r0.ru_stime}
 
 
 def split_counts(num_envs: int, workers: int) -> list[int]:

@@ -179,6 +179,31 @@ def episode_rng(seed: int, index: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
 
 
+def draw_pushes(rng: np.random.Generator, t0: float, t1: float, max_pushes: int, max_force: float,
+                duration: tuple[float, float]) -> tuple:
+    """0 to ``max_pushes`` horizontal pushes (``Push``) in random directions, each of a force uniform in
+    [0, max_force] N, starting uniformly in [t0, t1] s, lasting uniformly within ``duration`` s: the
+    training env's pushes (``EnvConfig.max_pushes``), also drawn by ``resloco eval --disturbances train``."""
+    from resloco.sim.world import Push
+
+    if max_pushes <= 0 or max_force <= 0:
+        return ()
+    out = []
+    for _ in range(int(rng.integers(0, max_pushes + 1))):
+        f, ang = rng.uniform(0.0, max_force), rng.uniform(0.0, 2.0 * np.pi)
+        out.append(Push(float(rng.uniform(t0, max(t0, t1))), (f * np.cos(ang), f * np.sin(ang), 0.0),
+                        float(rng.uniform(*duration))))
+    return tuple(out)
+
+
+def draw_payload_pos(rng: np.random.Generator, hx: float, hy: float) -> tuple[float, float, float]:
+    """Payload position (x, y uniform in [-hx, hx] x [-hy, hy], z = 0.05) in the trunk frame; the centre
+    when both half-ranges are 0."""
+    if hx <= 0 and hy <= 0:
+        return (0.0, 0.0, 0.05)
+    return (float(rng.uniform(-hx, hx)), float(rng.uniform(-hy, hy)), 0.05)
+
+
 def sample_batch(seed: int, n: int, ranges: RandomizationRanges | None = None) -> list[EpisodeParams]:
     """``n`` episodes, deterministic per ``seed``; episode ``i`` does not depend on ``n``."""
     if n < 0:
