@@ -13,6 +13,8 @@ resloco experiment rd-compare --estimator kf --out results/rd_compare
 resloco experiment sweep --out results/sweep
 resloco experiment factors --controllers vanilla-mpc,res-dyn --episodes 50 --out results/factors
 resloco eval --controllers $ROB --episodes 200 --jobs 2 --out results/eval200
+# the deployable gap split into π_RD's part and the KF's: res-all with π_RD on ground truth
+resloco eval --controllers res-all:learned --episodes 200 --jobs 2 --out results/eval200_resall_learned_gt
 # the reference row: π_RF's starting point, a constant phase action of 0.5 and zero footholds
 mkdir -p runs
 python -c "from resloco.residual.footstep import write_constant_policy as w; w('runs/const_phase05.pt', 0.5)"
