@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import resource
 import time
 from dataclasses import dataclass, field
 
@@ -18,6 +19,7 @@ import torch
 
 from resloco.experiments.report import atomic_write, git_revision, write_json
 from resloco.learn.env import EnvConfig, ResidualFootstepEnv
+from resloco.learn.workers import cpu_since
 
 
 @dataclass(frozen=True)
@@ -145,9 +147,11 @@ class TrainConfig:
     def __post_init__(self):
         from resloco.experiments.evaluate import DISTURBANCES
 
-        if self.val_every < 0 or self.val_episodes < 1 or not self.val_duration > 0:
-            raise ValueError(f"train val_every={self.val_every!r} (>= 0), val_episodes={self.val_episodes!r} (>= 1) "
-                             f"and val_duration={self.val_duration!r} (> 0) are not all valid")
+        for name, ok, allowed in (("val_every", self.val_every >= 0, ">= 0"),
+                                  ("val_episodes", self.val_episodes >= 1, ">= 1"),
+                                  ("val_duration", self.val_duration > 0, "> 0")):
+            if not ok:
+                raise ValueError(f"train {name}={getattr(self, name)!r} is invalid; allowed: {allowed}")
         if self.val_disturbances not in DISTURBANCES:
             raise ValueError(f"train val_disturbances={self.val_disturbances!r} is not known; allowed: "
                              f"{', '.join(DISTURBANCES)}")
@@ -284,10 +288,6 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
         bar = tqdm(total=cfg.iterations, initial=start, desc="PPO", unit="it")
     val_best = max((float(r["val_success"]) for r in rows if r.get("val_success", "") != ""), default=-1.0)
     t0 = time.time()
-    import resource
-
-    from resloco.learn.workers import cpu_since
-
     cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     update_total = 0.0
     try:
