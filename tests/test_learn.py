@@ -35,7 +35,7 @@ def test_env_contract_shapes_dtypes_and_determinism():
 
 
 def test_time_out_is_not_a_failure_and_failure_is_not_a_time_out():
-    cfg = EnvConfig(num_envs=2, seed=0, episode_length=3,
+    cfg = EnvConfig(num_envs=2, seed=0, episode_length=3, r_fail=-100.0,  # resloco train --fall-penalty
                     ranges=replace(FLAT, cmd_vel=((0, 0), (0, 0), (0, 0)), init_rpy_deg=((0, 0),) * 3))
     env = ResidualFootstepEnv(cfg)
     # env 1: turn the robot upside down, so it fails at the next check

@@ -128,6 +128,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--dataset", default=None, help="collect the residual-dynamics dataset into this folder")
     t.add_argument("--dataset-max-samples", type=int, default=None, help="per worker")
     t.add_argument("--dataset-env-stride", type=int, default=1, help="record every k-th env only")
+    t.add_argument("--fall-penalty", type=float, default=-10.0,
+                   help="reward of the tick that ends in a fall (r_fail; default -10, alive ticks earn 1)")
     t.add_argument("--val-every", type=int, default=0,
                    help="every N iterations, evaluate the policy as res-all on a validation set and keep the "
                         "best in best.pt (0: never)")
@@ -283,7 +285,9 @@ def cmd_train(a) -> int:
     env = EnvConfig(num_envs=a.num_envs, seed=a.seed,
                     ranges=RandomizationRanges(randomize_mpc_weights=a.randomize_mpc_weights),
                     dataset_dir=a.dataset, dataset_max_samples=a.dataset_max_samples,
-                    dataset_env_stride=a.dataset_env_stride)
+                    dataset_env_stride=a.dataset_env_stride, r_fail=a.fall_penalty)
+    if not a.fall_penalty <= 0:
+        raise ValueError(f"--fall-penalty {a.fall_penalty} is invalid; allowed: <= 0 (the reward of a fall tick)")
     if not 0.0 <= a.curriculum_start <= 1.0:
         raise ValueError(f"--curriculum-start {a.curriculum_start} is invalid; allowed: 0 to 1")
     cur = CurriculumConfig(enabled=not a.no_curriculum, start=a.curriculum_start)
