@@ -141,6 +141,22 @@ def test_validation_pass_keeps_the_best_policy(tmp_path):
         replace(cfg, val_disturbances="wind")
 
 
+def test_freeze_hidden_trains_only_the_output_layer(tmp_path):
+    cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=1, ranges=FLAT),
+                      ppo=PPOConfig(num_steps_per_env=8, critic_warmup=0), iterations=1, workers=1, save_every=1)
+    out = str(tmp_path / "run")
+    train(cfg, out, progress=False)
+    before = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)["actor_state_dict"]
+    train(replace(cfg, iterations=3), out, resume=True, progress=False, freeze_hidden=True)
+    after = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)["actor_state_dict"]
+    layers = sorted({k.split(".")[1] for k in before if k.startswith("mlp.") and k.endswith(".weight")}, key=int)
+    for i in layers[:-1]:  # hidden layers kept
+        assert torch.equal(before[f"mlp.{i}.weight"], after[f"mlp.{i}.weight"])
+    assert not torch.equal(before[f"mlp.{layers[-1]}.weight"], after[f"mlp.{layers[-1]}.weight"])
+    with open(os.path.join(out, "config.json")) as f:
+        assert json.load(f)["freeze_hidden"] is True
+
+
 def test_critic_warmup_keeps_the_actor_then_releases_it(tmp_path):
     cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=1, ranges=FLAT),
                       ppo=PPOConfig(num_steps_per_env=8, critic_warmup=2), iterations=1, workers=1, save_every=1)

@@ -128,6 +128,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--dataset", default=None, help="collect the residual-dynamics dataset into this folder")
     t.add_argument("--dataset-max-samples", type=int, default=None, help="per worker")
     t.add_argument("--dataset-env-stride", type=int, default=1, help="record every k-th env only")
+    t.add_argument("--freeze-hidden", action="store_true",
+                   help="PPO updates only the actor's output layer and noise (hidden layers kept)")
     t.add_argument("--fall-penalty", type=float, default=-10.0,
                    help="reward of the tick that ends in a fall (r_fail; default -10, alive ticks earn 1)")
     t.add_argument("--val-every", type=int, default=0,
@@ -313,7 +315,7 @@ def cmd_train(a) -> int:
                             val_episodes=a.val_episodes, val_seed=a.val_seed,
                             val_disturbances=a.val_disturbances), a.out, resume=a.resume, progress=True,
                 phase_std=a.phase_std if a.resume else None, phase_shift=a.phase_bias if a.resume else 0.0,
-                reset_head=a.reset_head)
+                reset_head=a.reset_head, freeze_hidden=a.freeze_hidden)
     print(json.dumps(res, indent=1))
     return 0
 

@@ -215,11 +215,14 @@ def make_env(cfg: TrainConfig):
 
 
 def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = True,
-          phase_std: float | None = None, phase_shift: float = 0.0, reset_head: bool = False) -> dict:
+          phase_std: float | None = None, phase_shift: float = 0.0, reset_head: bool = False,
+          freeze_hidden: bool = False) -> dict:
     """``phase_std``: on ``resume``, set the loaded policy's phase-action noise to this (None keeps it).
     ``phase_shift``: on ``resume``, add this to the loaded policy's mean phase actions (its output bias),
     then train the critic alone for ``cfg.ppo.critic_warmup`` iterations, since its values were learned for
-    the unshifted policy. ``reset_head``: on ``resume``, first re-initialise the actor's output layer as a
+    the unshifted policy. ``freeze_hidden``: PPO updates only the actor's output layer and action noise
+    (its hidden layers keep their weights; the critic learns as usual). ``reset_head``: on ``resume``, first
+    re-initialise the actor's output layer as a
     fresh run does (near-zero residual; the hidden layers, the observation normaliser, the action noise
     and the critic are kept), also followed by the critic-only iterations."""
     from rsl_rl.runners import OnPolicyRunner
@@ -230,7 +233,8 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
         raise ValueError(f"--resume: no checkpoint at {ckpt}")
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
-    write_json(os.path.join(out, "config.json"), {"train": cfg, "git": git_revision(), "seed": cfg.seed})
+    write_json(os.path.join(out, "config.json"), {"train": cfg, "git": git_revision(), "seed": cfg.seed,
+                                                  "freeze_hidden": freeze_hidden})
     if resume:  # fresh episodes after a restart rather than a replay of the first ones
         from dataclasses import replace
 
@@ -268,6 +272,11 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
             _set_phase_std(runner.alg.actor, cfg.ppo.phase_init_std)
         if cfg.ppo.phase_init_bias:
             _shift_phase_bias(runner.alg.actor, cfg.ppo.phase_init_bias)
+    if freeze_hidden:
+        last = _last_linear(runner.alg.actor)
+        for m in runner.alg.actor.mlp.modules():
+            if isinstance(m, torch.nn.Linear) and m is not last:
+                m.requires_grad_(False)
     # critic-only iterations: counted from the run's first iteration, or afresh after a changed head
     warm_until = start + cfg.ppo.critic_warmup if resume and (reset_head or phase_shift) else cfg.ppo.critic_warmup
     curve_path = os.path.join(out, "curve.csv")
