@@ -284,12 +284,12 @@ def cmd_train(a) -> int:
             raise ValueError(f"{flag} {v} must be >= {lo}")
     if a.workers > a.num_envs:
         raise ValueError(f"--workers {a.workers} must not exceed --num-envs {a.num_envs}")
+    if not a.fall_penalty <= 0:
+        raise ValueError(f"--fall-penalty {a.fall_penalty} is invalid; allowed: <= 0 (the reward of a fall tick)")
     env = EnvConfig(num_envs=a.num_envs, seed=a.seed,
                     ranges=RandomizationRanges(randomize_mpc_weights=a.randomize_mpc_weights),
                     dataset_dir=a.dataset, dataset_max_samples=a.dataset_max_samples,
                     dataset_env_stride=a.dataset_env_stride, r_fail=a.fall_penalty)
-    if not a.fall_penalty <= 0:
-        raise ValueError(f"--fall-penalty {a.fall_penalty} is invalid; allowed: <= 0 (the reward of a fall tick)")
     if not 0.0 <= a.curriculum_start <= 1.0:
         raise ValueError(f"--curriculum-start {a.curriculum_start} is invalid; allowed: 0 to 1")
     cur = CurriculumConfig(enabled=not a.no_curriculum, start=a.curriculum_start)

@@ -33,18 +33,20 @@ def eval_set(seed: int = 1000, n: int = 200, duration: float = 10.0,
         raise ValueError(f"cmd_ramp {cmd_ramp} must be >= 0 (seconds)")
     if disturbances not in DISTURBANCES:
         raise ValueError(f"disturbances {disturbances!r} is not known; allowed: {', '.join(DISTURBANCES)}")
+    if disturbances == "train":  # the training env's own draws (its generators, offsets and ranges)
+        from dataclasses import replace
+
+        from resloco.learn.env import PAYLOAD_SEED_OFFSET, PUSH_SEED_OFFSET, EnvConfig
+        from resloco.sim.randomize import draw_payload_pos, draw_pushes, episode_rng
+
+        c = replace(EnvConfig(), cmd_ramp=cmd_ramp)
     eps = []
     for i, p in enumerate(sample_batch(seed, n, ranges)):
         pushes, payload_pos = (), (0.0, 0.0, 0.05)
-        if disturbances == "train":  # the training env's own draws (its generators, offsets and ranges)
-            from resloco.learn.env import EnvConfig
-            from resloco.sim.randomize import draw_payload_pos, draw_pushes, episode_rng
-
-            c = EnvConfig()
-            t0 = c.controller.gait.settle_time + cmd_ramp + 0.5
-            pushes = draw_pushes(episode_rng(seed + 104_729, i), t0, duration, c.max_pushes, c.push_force,
-                                 c.push_duration)
-            payload_pos = draw_payload_pos(episode_rng(seed + 224_737, i), *c.payload_pos_range)
+        if disturbances == "train":
+            pushes = draw_pushes(episode_rng(seed + PUSH_SEED_OFFSET, i), c.first_push_time(), duration,
+                                 c.max_pushes, c.push_force, c.push_duration)
+            payload_pos = draw_payload_pos(episode_rng(seed + PAYLOAD_SEED_OFFSET, i), *c.payload_pos_range)
         world = WorldConfig(terrain=p.terrain, friction=float(p.friction), payload_mass=float(p.payload_mass),
                             payload_pos=payload_pos, com_offset=tuple(float(v) for v in p.com_offset),
                             pushes=pushes)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import json
 import os
@@ -53,6 +54,20 @@ def write_json(path: str, obj) -> None:
             f.write("\n")
 
     atomic_write(path, w)
+
+
+def write_csv_rows(path: str, rows: list[dict]) -> None:
+    """Rows as CSV, written atomically; the header is the union of the rows' keys in first-seen order
+    (rows written before a run gained a column get it empty). Nothing is written for no rows."""
+    def w(tmp):
+        names = list(dict.fromkeys(k for r in rows for k in r))
+        with open(tmp, "w", newline="") as f:
+            wr = csv.DictWriter(f, fieldnames=names, restval="")
+            wr.writeheader()
+            wr.writerows(rows)
+
+    if rows:
+        atomic_write(path, w)
 
 
 def write_run(res: dict, ep, out: str, video: bool = False, argv=None) -> None:

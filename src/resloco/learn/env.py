@@ -97,6 +97,15 @@ class EnvConfig:
     writer_id: int = 0
     """Dataset writer id (one per worker process)."""
 
+    def first_push_time(self) -> float:
+        """Earliest start of a random push (s): half a second after settling and the command ramp."""
+        return self.controller.gait.settle_time + self.cmd_ramp + 0.5
+
+
+PUSH_SEED_OFFSET, PAYLOAD_SEED_OFFSET = 104_729, 224_737
+"""Added to the seed of the pushes' and the payload positions' own generators (``episode_rng``), kept apart
+from the Table I draws; ``resloco eval --disturbances train`` draws with the same offsets."""
+
 
 class ResidualFootstepEnv(VecEnv):
     def __init__(self, cfg: EnvConfig = EnvConfig(), device: str = "cpu"):
@@ -144,17 +153,16 @@ class ResidualFootstepEnv(VecEnv):
         c = self.cfg
         if c.max_pushes <= 0 or c.push_force <= 0 or self.level <= 0:
             return ()
-        rng = episode_rng(c.seed + 104_729, int(i * 1_000_003 + self._episode_count[i]))
-        t0 = c.controller.gait.settle_time + c.cmd_ramp + 0.5
+        rng = episode_rng(c.seed + PUSH_SEED_OFFSET, int(i * 1_000_003 + self._episode_count[i]))
         t1 = c.episode_length * c.controller.mpc_period
-        return draw_pushes(rng, t0, t1, c.max_pushes, c.push_force * self.level, c.push_duration)
+        return draw_pushes(rng, c.first_push_time(), t1, c.max_pushes, c.push_force * self.level, c.push_duration)
 
     def _draw_payload_pos(self, i: int) -> tuple[float, float, float]:
         """Payload position of env i's current episode (its own generator: the Table I draws are unchanged)."""
         hx, hy = self.cfg.payload_pos_range
         if hx <= 0 and hy <= 0:
             return (0.0, 0.0, 0.05)
-        rng = episode_rng(self.cfg.seed + 224_737, int(i * 1_000_003 + self._episode_count[i]))
+        rng = episode_rng(self.cfg.seed + PAYLOAD_SEED_OFFSET, int(i * 1_000_003 + self._episode_count[i]))
         return draw_payload_pos(rng, hx * self.level, hy * self.level)
 
     def set_level(self, level: float) -> None:

@@ -18,14 +18,13 @@ closed-loop loss, written atomically), ``last.pt`` (for ``--resume``), ``metrics
 
 from __future__ import annotations
 
-import csv
 import os
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from resloco.experiments.report import atomic_write, git_revision, write_json
+from resloco.experiments.report import atomic_write, git_revision, write_csv_rows, write_json
 from resloco.learn.dataset import dataset_size, load_dataset
 from resloco.residual.learned import F_DIM, F_SLOT, OBS_RD_DIM, make_net
 
@@ -254,9 +253,8 @@ def fit_rd(cfg: FitConfig, out: str, resume: bool = False, progress: bool = True
         vl = val_loss()
         improved = vl < best
         best, stale = (vl, 0) if improved else (best, stale + 1)
-        lr_now = opt.param_groups[0]["lr"]
         rows_log.append({"epoch": epoch, "train_loss": tot / max(pick.size, 1), "val_loss": vl,
-                         "seconds": time.time() - t0, "lr": lr_now})
+                         "seconds": time.time() - t0, "lr": opt.param_groups[0]["lr"]})
         if cfg.lr_plateau and stale and stale % cfg.lr_plateau == 0:
             for g in opt.param_groups:
                 g["lr"] = max(g["lr"] * 0.5, min(cfg.lr_min, g["lr"]))
@@ -301,14 +299,7 @@ def fit_rd(cfg: FitConfig, out: str, resume: bool = False, progress: bool = True
 
 
 def _write_curve(out: str, rows: list[dict]) -> None:
-    def w(tmp):
-        with open(tmp, "w", newline="") as f:
-            names = list(dict.fromkeys(k for r in rows for k in r))  # rows from before a resume may lack "lr"
-            wr = csv.DictWriter(f, fieldnames=names, restval="")
-            wr.writeheader()
-            wr.writerows(rows)
-
-    atomic_write(os.path.join(out, "curve.csv"), w)
+    write_csv_rows(os.path.join(out, "curve.csv"), rows)  # rows from before a resume may lack "lr"
     import matplotlib
 
     matplotlib.use("Agg")

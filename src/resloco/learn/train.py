@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from resloco.experiments.report import atomic_write, git_revision, write_json
+from resloco.experiments.report import atomic_write, git_revision, write_csv_rows, write_json
 from resloco.learn.env import EnvConfig, ResidualFootstepEnv
 from resloco.learn.workers import cpu_since
 
@@ -220,11 +220,11 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
     """``phase_std``: on ``resume``, set the loaded policy's phase-action noise to this (None keeps it).
     ``phase_shift``: on ``resume``, add this to the loaded policy's mean phase actions (its output bias),
     then train the critic alone for ``cfg.ppo.critic_warmup`` iterations, since its values were learned for
-    the unshifted policy. ``freeze_hidden``: PPO updates only the actor's output layer and action noise
-    (its hidden layers keep their weights; the critic learns as usual). ``reset_head``: on ``resume``, first
-    re-initialise the actor's output layer as a
+    the unshifted policy. ``reset_head``: on ``resume``, first re-initialise the actor's output layer as a
     fresh run does (near-zero residual; the hidden layers, the observation normaliser, the action noise
-    and the critic are kept), also followed by the critic-only iterations."""
+    and the critic are kept), also followed by the critic-only iterations. ``freeze_hidden``: PPO updates
+    only the actor's output layer and action noise (its hidden layers keep their weights; the critic
+    learns as usual)."""
     from rsl_rl.runners import OnPolicyRunner
 
     os.makedirs(out, exist_ok=True)
@@ -431,15 +431,7 @@ def _save(runner, path: str, it: int) -> None:
 
 
 def _write_curve(path: str, rows: list[dict]) -> None:
-    def w(tmp):
-        names = list(dict.fromkeys(k for r in rows for k in r))  # union: a resumed run may add columns
-        with open(tmp, "w", newline="") as f:
-            wr = csv.DictWriter(f, fieldnames=names, restval="")
-            wr.writeheader()
-            wr.writerows(rows)
-
-    if rows:
-        atomic_write(path, w)
+    write_csv_rows(path, rows)  # a resumed run may add columns: the header is their union
 
 
 def _read_curve(path: str) -> list[dict]:
