@@ -53,10 +53,11 @@ def test_time_out_is_not_a_failure_and_failure_is_not_a_time_out():
     np.testing.assert_allclose(env.ctl.dphi_res[0], cfg.dphi_scale)
 
 
-@pytest.mark.parametrize("workers", [1, 2])
-def test_smoke_training_checkpoint_and_resume(tmp_path, workers):
+@pytest.mark.parametrize("workers,rollout", [(1, "async"), (2, "async"), (2, "sync")])
+def test_smoke_training_checkpoint_and_resume(tmp_path, workers, rollout):
     cfg = TrainConfig(env=EnvConfig(num_envs=4, seed=1, ranges=FLAT),
-                      ppo=PPOConfig(num_steps_per_env=8, critic_warmup=0), iterations=2, workers=workers, save_every=1)
+                      ppo=PPOConfig(num_steps_per_env=8, critic_warmup=0), iterations=2, workers=workers,
+                      rollout=rollout, save_every=1)
     out = str(tmp_path / "run")
     train(cfg, out, progress=False)
     ck = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)
@@ -92,6 +93,60 @@ def test_smoke_training_checkpoint_and_resume(tmp_path, workers):
         assert cpu["workers_user"] > 0 and all(0 <= v <= (os.cpu_count() or 1) + 0.5 for v in cpu.values())
     with pytest.raises(ValueError, match="resume"):
         train(cfg, str(tmp_path / "empty"), resume=True, progress=False)
+
+
+def test_async_rollout_trains_exactly_as_the_sync_loop_in_one_process(tmp_path):
+    # one process, same seed: the async path (collect, then replay into rsl_rl's storage) draws the same
+    # actions as rsl_rl's act / process_env_step loop, so the whole update must come out bit-identical;
+    # episodes of 5 ticks make time-outs (bootstrapped) happen inside the 12-step rollout
+    cfg = TrainConfig(env=EnvConfig(num_envs=3, seed=4, ranges=FLAT, episode_length=5),
+                      ppo=PPOConfig(num_steps_per_env=12, critic_warmup=0), iterations=2, workers=1, save_every=1)
+    cks = {}
+    for mode in ("sync", "async"):
+        train(replace(cfg, rollout=mode), str(tmp_path / mode), progress=False)
+        cks[mode] = torch.load(str(tmp_path / mode / "checkpoint.pt"), weights_only=False)
+        with open(tmp_path / mode / "curve.csv") as f:
+            cks[mode]["rows"] = list(csv.DictReader(f))
+    for part in ("actor_state_dict", "critic_state_dict"):
+        a, b = cks["sync"][part], cks["async"][part]
+        assert all(torch.equal(a[k], b[k]) for k in a), part
+    for ra, rb in zip(cks["sync"]["rows"], cks["async"]["rows"]):
+        assert ra["loss_value"] == rb["loss_value"] and ra["mean_return"] == rb["mean_return"]
+    first = cks["sync"]["rows"][0]  # episodes ended inside the rollout, by time-out rather than falls
+    assert float(first["mean_episode_length"]) == 5.0 and float(first["failure_rate"]) == 0.0
+
+
+def test_async_rollout_in_worker_processes_is_consistent():
+    from rsl_rl.runners import OnPolicyRunner
+
+    from resloco.learn.workers import ParallelEnv
+
+    cfg = TrainConfig(env=EnvConfig(num_envs=4, seed=2, ranges=FLAT), ppo=PPOConfig(num_steps_per_env=6))
+    env = ParallelEnv(cfg.env, workers=2)
+    try:
+        runner = OnPolicyRunner(env, cfg.ppo.rsl_rl(), log_dir=None, device="cpu")
+        obs0 = env.get_observations()["policy"].numpy()
+        r = env.rollout(runner.alg.actor, runner.alg.critic, 6)
+        assert r["obs"].shape == (6, 4, NUM_OBS) and r["actions"].shape == (6, 4, NUM_ACTIONS)
+        assert r["values"].shape == (6, 4, 1) and r["log_prob"].shape == (6, 4)
+        np.testing.assert_array_equal(r["obs"][0], obs0)  # the rollout starts where the env was
+        np.testing.assert_array_equal(env.get_observations()["policy"].numpy(), r["last_obs"])
+        assert np.isfinite(r["obs"]).all() and np.isfinite(r["rewards"]).all()
+        mean, std = r["dist"]
+        lp = torch.distributions.Normal(torch.from_numpy(mean), torch.from_numpy(std)).log_prob(
+            torch.from_numpy(r["actions"])).sum(-1)
+        np.testing.assert_allclose(lp.numpy(), r["log_prob"], rtol=1e-5, atol=1e-5)
+        assert np.std(r["actions"] - mean) > 0  # sampled, not the mean
+        # the two workers draw their own noise
+        assert not np.allclose(r["actions"][:, :2] - mean[:, :2], r["actions"][:, 2:] - mean[:, 2:])
+        with torch.inference_mode():
+            v = runner.alg.critic(env.get_observations())
+        r2 = env.rollout(runner.alg.actor, runner.alg.critic, 1)
+        np.testing.assert_allclose(r2["values"][0], v.numpy(), rtol=1e-6, atol=1e-6)  # same critic there
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="rollout"):
+        TrainConfig(rollout="threads")
 
 
 def test_curriculum_scales_the_ranges_and_moves_with_the_fall_hazard():

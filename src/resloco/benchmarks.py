@@ -129,17 +129,17 @@ def bench_control(num_worlds: int = 100, seconds: float = 1.0) -> dict:
     }
 
 
-def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, steps_per_env: int = 200) -> dict:
+def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, steps_per_env: int = 200,
+                rollouts: tuple[str, ...] = ("async", "sync")) -> dict:
     """End-to-end PPO throughput (collection + update) on the Table I mixed terrain, beside the bare
-    MuJoCo rate of the same worlds (no controller, no learning) measured in the same run.
+    MuJoCo rate of the same worlds (no controller, no learning) measured in the same run. One short
+    training run per rollout mode (``TrainConfig.rollout``); the first is the headline, the others are
+    reported beside it with the ratio.
 
     Iterations as in training (200 steps per env, actor and critic updated); the figure is the median
     over the iterations after the first, whose 2 s all start from a reset: every robot settling on
     four feet at once, with QPs twice the size of a trot's."""
-    import tempfile
-
     from resloco.learn.env import EnvConfig, ResidualFootstepEnv
-    from resloco.learn.train import PPOConfig, TrainConfig, train
 
     env_cfg = EnvConfig(num_envs=num_envs, seed=123)
     # bare physics of the same worlds (one process: the per-core rate, x workers for the machine)
@@ -153,34 +153,50 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
     bare = num_envs * n_phys / (time.perf_counter() - t0)
     kinds = [w.cfg.terrain.kind for w in env.sim.worlds]
     del env, worlds
+    runs = {r: _train_run(env_cfg, workers, iterations, steps_per_env, r) for r in rollouts}
+    main = runs[rollouts[0]]
+    out = {
+        "rollout": rollouts[0],
+        "policy_steps_per_s": main["policy_steps_per_s"],
+        "policy_steps_per_s_first_iteration": main["policy_steps_per_s_first_iteration"],
+        "iterations": main["iterations"],
+        "physics_steps_per_s": float(bare),
+        "physics_steps_per_s_all_workers_estimate": float(bare * workers),
+        "bare_policy_step_equivalent_per_s": float(bare * workers / 10.0),
+        "num_envs": num_envs, "workers": workers, "steps_per_env": steps_per_env,
+        "terrain_mix": {k: kinds.count(k) for k in set(kinds)},
+        "wall_s_including_start_up": main["wall_s_including_start_up"],
+        "where_the_time_goes": main["where_the_time_goes"],
+        "cpu_use_cores": main["cpu_use_cores"],
+    }
+    for r in rollouts[1:]:
+        out[f"{r}_rollout"] = runs[r]
+        out[f"{rollouts[0]}_over_{r}"] = main["policy_steps_per_s"] / runs[r]["policy_steps_per_s"]
+    return out
+
+
+def _train_run(env_cfg, workers: int, iterations: int, steps_per_env: int, rollout: str) -> dict:
+    """A short training run with ``rollout``; its throughput and where its time went."""
+    import csv
+    import tempfile
+
+    from resloco.learn.train import PPOConfig, TrainConfig, train
+
     cfg = TrainConfig(env=env_cfg, ppo=PPOConfig(num_steps_per_env=steps_per_env, critic_warmup=0),
-                      iterations=iterations,
-                      workers=workers, save_every=10**9)
+                      iterations=iterations, workers=workers, rollout=rollout, save_every=10**9)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         train(cfg, tmp, progress=False)
         wall = time.perf_counter() - t0
-        import csv
-
         with open(os.path.join(tmp, "curve.csv")) as f:
             rows = list(csv.DictReader(f))
         with open(os.path.join(tmp, "timing.json")) as f:
             timing = json.load(f)
     per_it = [float(r["steps_per_s"]) for r in rows]
     steady = per_it[1:] if len(per_it) > 1 else per_it
-    return {
-        "policy_steps_per_s": float(np.median(steady)),
-        "policy_steps_per_s_first_iteration": per_it[0],
-        "iterations": len(per_it),
-        "physics_steps_per_s": float(bare),
-        "physics_steps_per_s_all_workers_estimate": float(bare * workers),
-        "bare_policy_step_equivalent_per_s": float(bare * workers / 10.0),
-        "num_envs": num_envs, "workers": workers, "steps_per_env": steps_per_env,
-        "terrain_mix": {k: kinds.count(k) for k in set(kinds)},
-        "wall_s_including_start_up": float(wall),
-        "where_the_time_goes": time_breakdown(timing),
-        "cpu_use_cores": cpu_use(timing),
-    }
+    return {"policy_steps_per_s": float(np.median(steady)), "policy_steps_per_s_first_iteration": per_it[0],
+            "iterations": len(per_it), "wall_s_including_start_up": float(wall),
+            "where_the_time_goes": time_breakdown(timing), "cpu_use_cores": cpu_use(timing)}
 
 
 def time_breakdown(timing: dict) -> dict:
@@ -195,13 +211,15 @@ def time_breakdown(timing: dict) -> dict:
         "MPC: QP solver (daqp)": tot("qp_solver_s"),
         "MPC: condensing and QP build": tot("mpc_s") - tot("qp_solver_s"),
         "1 kHz control chain (state, gait, footholds, swing, stance, residual)": tot("controller_s") - tot("mpc_s"),
+        "policy and critic forward in the workers (async rollout)": sum(w.get("policy_s", 0.0) for w in ws),
         "resets (episode draws, world rebuilds, settling set-up)": tot("reset_s"),
         "rest of the env step (observation, reward, fall test, dataset)":
             tot("step_s") - tot("physics_s") - tot("controller_s") - tot("reset_s"),
     }
     out = {k: float(v / wall) for k, v in parts.items()} if wall > 0 else {}
     if wall > 0:
-        out["idle (waiting for the policy, the update or the other worker)"] = float(1.0 - tot("step_s") / wall)
+        busy = tot("step_s") + sum(w.get("policy_s", 0.0) for w in ws)
+        out["idle (waiting for the policy, the update or the other worker)"] = float(1.0 - busy / wall)
     main = timing.get("main", {})
     if main.get("wall_s"):
         out["main process: PPO update share of its wall time"] = float(main["update_s"] / main["wall_s"])

@@ -106,6 +106,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--iterations", type=int, default=500)
     t.add_argument("--num-envs", type=int, default=100)
     t.add_argument("--workers", type=int, default=2)
+    t.add_argument("--rollout", default="async",
+                   help="async (each worker runs the policy on its envs for the whole rollout; default) | sync "
+                        "(the main process runs the policy, every env step waits for all workers)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--save-every", type=int, default=5)
     t.add_argument("--randomize-mpc-weights", action="store_true")
@@ -310,7 +313,8 @@ def cmd_train(a) -> int:
     ppo = PPOConfig(init_std=a.init_std, critic_warmup=a.critic_warmup, schedule=a.lr_schedule, learning_rate=a.lr,
                     phase_init_bias=0.0 if a.resume else a.phase_bias,
                     **({} if a.phase_std is None else {"phase_init_std": a.phase_std}))
-    res = train(TrainConfig(env=env, iterations=a.iterations, workers=a.workers, save_every=a.save_every,
+    res = train(TrainConfig(env=env, iterations=a.iterations, workers=a.workers, rollout=a.rollout,
+                            save_every=a.save_every,
                             seed=a.seed, curriculum=cur, ppo=ppo, val_every=a.val_every,
                             val_episodes=a.val_episodes, val_seed=a.val_seed,
                             val_disturbances=a.val_disturbances), a.out, resume=a.resume, progress=True,

@@ -137,9 +137,11 @@ class ResidualFootstepEnv(VecEnv):
             self.dataset = DatasetWriter(cfg.dataset_dir, cfg.writer_id, cfg.dataset_chunk, cfg.dataset_max_samples)
         self._f_prev = np.zeros((N, 12))
         self._acc = AccelerometerFilter(N, self.sim.dt) if self.dataset is not None else None
-        self.timing = {"steps": 0, "step_s": 0.0, "physics_s": 0.0, "controller_s": 0.0, "reset_s": 0.0}
+        self.timing = {"steps": 0, "step_s": 0.0, "physics_s": 0.0, "controller_s": 0.0, "reset_s": 0.0,
+                       "policy_s": 0.0}
         """Accumulated wall time of :meth:`step` and its parts (the MPC's own share is in
-        ``ctl.mpc.stats``); read by ``resloco bench train``."""
+        ``ctl.mpc.stats``; ``policy_s`` is the policy's time in async rollouts, outside :meth:`step`); read by
+        ``resloco bench train``."""
         self.reset_envs(np.ones(N, dtype=bool))
 
     # -------------------------------------------------------------- randomisation

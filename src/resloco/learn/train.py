@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+from tensordict import TensorDict
 
 from resloco.experiments.report import atomic_write, git_revision, write_csv_rows, write_json
 from resloco.learn.env import EnvConfig, ResidualFootstepEnv
@@ -122,6 +123,9 @@ class CurriculumConfig:
         return float(np.clip(round(level, 6), 0.0, 1.0))
 
 
+ROLLOUTS = ("async", "sync")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
@@ -130,6 +134,10 @@ class TrainConfig:
     iterations: int = 500
     """PPO iterations; each is num_envs × num_steps_per_env policy steps (20 000 by default)."""
     workers: int = 2
+    rollout: str = "async"
+    """How a PPO rollout is collected (``learn.workers``): ``async``, each worker runs the policy on its own
+    envs for the whole rollout; ``sync``, the main process runs the policy and every env step waits for all
+    workers (how the shipped π_RF was trained)."""
     save_every: int = 5
     seed: int = 0
     val_every: int = 0
@@ -152,6 +160,8 @@ class TrainConfig:
                                   ("val_duration", self.val_duration > 0, "> 0")):
             if not ok:
                 raise ValueError(f"train {name}={getattr(self, name)!r} is invalid; allowed: {allowed}")
+        if self.rollout not in ROLLOUTS:
+            raise ValueError(f"train rollout={self.rollout!r} is not known; allowed: {', '.join(ROLLOUTS)}")
         if self.val_disturbances not in DISTURBANCES:
             raise ValueError(f"train val_disturbances={self.val_disturbances!r} is not known; allowed: "
                              f"{', '.join(DISTURBANCES)}")
@@ -204,6 +214,18 @@ class _StatsEnv:
         obs, rew, done, extras = self.env.step(actions)
         self.stats.update(rew.numpy(), done.numpy(), extras["time_outs"].numpy())
         return obs, rew, done, extras
+
+    def rollout(self, actor, critic, num_steps: int) -> dict:
+        """An async rollout: in the worker processes (``ParallelEnv.rollout``) or, for one process, here."""
+        if hasattr(self.env, "rollout"):
+            out = self.env.rollout(actor, critic, num_steps)
+        else:
+            from resloco.learn.workers import collect
+
+            out = collect(self.env, actor, critic, num_steps)
+        for t in range(num_steps):
+            self.stats.update(out["rewards"][t], out["dones"][t], out["time_outs"][t])
+        return out
 
 
 def make_env(cfg: TrainConfig):
@@ -302,7 +324,8 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
     try:
         for it in range(start, cfg.iterations):
             t_it = time.time()
-            losses = _iteration(runner, env, cfg.ppo.num_steps_per_env, freeze_actor=it < warm_until)
+            losses = _iteration(runner, env, cfg.ppo.num_steps_per_env, freeze_actor=it < warm_until,
+                                rollout=cfg.rollout)
             stats = env.stats.pop()
             dt = time.time() - t_it
             hazard = stats.pop("falls_per_step") * cfg.env.episode_length
@@ -387,18 +410,40 @@ def _set_phase_std(actor, std: float) -> None:
             d.log_std_param[12:16] = float(np.log(std))
 
 
-def _iteration(runner, env, num_steps: int, freeze_actor: bool = False) -> dict:
+def _obs_dict(o) -> TensorDict:
+    o = torch.as_tensor(o)
+    return TensorDict({"policy": o, "critic": o}, batch_size=[o.shape[0]])
+
+
+def _iteration(runner, env, num_steps: int, freeze_actor: bool = False, rollout: str = "sync") -> dict:
     """One PPO iteration: collect num_steps per env, then update (rsl_rl's algorithm, our loop). With
     ``freeze_actor`` the actor's network and action noise are restored after the update (the critic
-    learns; the observation normaliser keeps its statistics)."""
+    learns; the observation normaliser keeps its statistics). ``rollout``: ``sync`` steps the envs from
+    here (rsl_rl's ``act`` / ``process_env_step`` at every step); ``async`` has the workers run the whole
+    rollout with copies of the actor and critic (``workers.collect``) and then replays it into rsl_rl's
+    storage through the same ``process_env_step`` (time-out bootstrap included)."""
     alg = runner.alg
     alg.train_mode()
     obs = env.obs_now
     with torch.inference_mode():
-        for _ in range(num_steps):
-            actions = alg.act(obs)
-            obs, rewards, dones, extras = env.step(actions)
-            alg.process_env_step(obs, rewards, dones, extras)
+        if rollout == "async":
+            r = env.rollout(alg.actor, alg.critic, num_steps)
+            tr = alg.transition
+            for t in range(num_steps):
+                tr.hidden_states = (alg.actor.get_hidden_state(), alg.critic.get_hidden_state())
+                tr.observations = _obs_dict(r["obs"][t])
+                tr.actions = torch.from_numpy(r["actions"][t])
+                tr.values = torch.from_numpy(r["values"][t])
+                tr.actions_log_prob = torch.from_numpy(r["log_prob"][t])
+                tr.distribution_params = tuple(torch.from_numpy(p[t]) for p in r["dist"])
+                alg.process_env_step(None, torch.from_numpy(r["rewards"][t]), torch.from_numpy(r["dones"][t]),
+                                     {"time_outs": torch.from_numpy(r["time_outs"][t])})
+            obs = _obs_dict(r["last_obs"])
+        else:
+            for _ in range(num_steps):
+                actions = alg.act(obs)
+                obs, rewards, dones, extras = env.step(actions)
+                alg.process_env_step(obs, rewards, dones, extras)
         alg.compute_returns(obs)
     env.obs_now = obs
     t_update = time.perf_counter()
