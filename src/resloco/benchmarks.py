@@ -205,20 +205,20 @@ def time_breakdown(timing: dict) -> dict:
     worker); and the share of the main process's wall time spent in the PPO update."""
     ws = timing["workers"]
     wall = sum(w["wall_s"] for w in ws)
-    tot = lambda k: sum(w[k] for w in ws)  # noqa: E731
+    tot = lambda k: sum(w.get(k, 0.0) for w in ws)  # noqa: E731  (policy_s: async runs only)
     parts = {
         "physics (mj_step)": tot("physics_s"),
         "MPC: QP solver (daqp)": tot("qp_solver_s"),
         "MPC: condensing and QP build": tot("mpc_s") - tot("qp_solver_s"),
         "1 kHz control chain (state, gait, footholds, swing, stance, residual)": tot("controller_s") - tot("mpc_s"),
-        "policy and critic forward in the workers (async rollout)": sum(w.get("policy_s", 0.0) for w in ws),
+        "policy and critic forward in the workers (async rollout)": tot("policy_s"),
         "resets (episode draws, world rebuilds, settling set-up)": tot("reset_s"),
         "rest of the env step (observation, reward, fall test, dataset)":
             tot("step_s") - tot("physics_s") - tot("controller_s") - tot("reset_s"),
     }
     out = {k: float(v / wall) for k, v in parts.items()} if wall > 0 else {}
     if wall > 0:
-        busy = tot("step_s") + sum(w.get("policy_s", 0.0) for w in ws)
+        busy = tot("step_s") + tot("policy_s")
         out["idle (waiting for the policy, the update or the other worker)"] = float(1.0 - busy / wall)
     main = timing.get("main", {})
     if main.get("wall_s"):

@@ -107,6 +107,12 @@ PUSH_SEED_OFFSET, PAYLOAD_SEED_OFFSET = 104_729, 224_737
 from the Table I draws; ``resloco eval --disturbances train`` draws with the same offsets."""
 
 
+def obs_dict(obs) -> TensorDict:
+    """rsl_rl's observation groups for an (n, NUM_OBS) array: the actor and the critic see the same."""
+    o = torch.as_tensor(obs)
+    return TensorDict({"policy": o, "critic": o}, batch_size=[o.shape[0]])
+
+
 class ResidualFootstepEnv(VecEnv):
     def __init__(self, cfg: EnvConfig = EnvConfig(), device: str = "cpu"):
         self.cfg = cfg
@@ -212,8 +218,7 @@ class ResidualFootstepEnv(VecEnv):
         return RobotState.from_mujoco(s.qpos, s.qvel, s.leg_bias)
 
     def get_observations(self) -> TensorDict:
-        o = torch.from_numpy(self.obs.copy())
-        return TensorDict({"policy": o, "critic": o}, batch_size=[self.num_envs])
+        return obs_dict(self.obs.copy())
 
     def step(self, actions: torch.Tensor):
         N = self.num_envs

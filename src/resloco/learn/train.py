@@ -16,10 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-from tensordict import TensorDict
 
 from resloco.experiments.report import atomic_write, git_revision, write_csv_rows, write_json
-from resloco.learn.env import EnvConfig, ResidualFootstepEnv
+from resloco.learn.env import EnvConfig, ResidualFootstepEnv, obs_dict
 from resloco.learn.workers import cpu_since
 
 
@@ -410,11 +409,6 @@ def _set_phase_std(actor, std: float) -> None:
             d.log_std_param[12:16] = float(np.log(std))
 
 
-def _obs_dict(o) -> TensorDict:
-    o = torch.as_tensor(o)
-    return TensorDict({"policy": o, "critic": o}, batch_size=[o.shape[0]])
-
-
 def _iteration(runner, env, num_steps: int, freeze_actor: bool = False, rollout: str = "sync") -> dict:
     """One PPO iteration: collect num_steps per env, then update (rsl_rl's algorithm, our loop). With
     ``freeze_actor`` the actor's network and action noise are restored after the update (the critic
@@ -431,14 +425,14 @@ def _iteration(runner, env, num_steps: int, freeze_actor: bool = False, rollout:
             tr = alg.transition
             for t in range(num_steps):
                 tr.hidden_states = (alg.actor.get_hidden_state(), alg.critic.get_hidden_state())
-                tr.observations = _obs_dict(r["obs"][t])
+                tr.observations = obs_dict(r["obs"][t])
                 tr.actions = torch.from_numpy(r["actions"][t])
                 tr.values = torch.from_numpy(r["values"][t])
                 tr.actions_log_prob = torch.from_numpy(r["log_prob"][t])
                 tr.distribution_params = tuple(torch.from_numpy(p[t]) for p in r["dist"])
                 alg.process_env_step(None, torch.from_numpy(r["rewards"][t]), torch.from_numpy(r["dones"][t]),
                                      {"time_outs": torch.from_numpy(r["time_outs"][t])})
-            obs = _obs_dict(r["last_obs"])
+            obs = obs_dict(r["last_obs"])
         else:
             for _ in range(num_steps):
                 actions = alg.act(obs)

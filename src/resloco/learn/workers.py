@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from resloco.learn.env import NUM_ACTIONS, EnvConfig, ResidualFootstepEnv
+from resloco.learn.env import NUM_ACTIONS, EnvConfig, ResidualFootstepEnv, obs_dict
 
 try:
     from rsl_rl.env import VecEnv
@@ -40,17 +40,14 @@ def _worker(conn, cfg: EnvConfig) -> None:
     cpu0 = None
     while True:
         cmd, arg = conn.recv()
+        if cmd in ("step", "rollout") and first_step is None:
+            first_step = time.perf_counter()
+            cpu0 = resource.getrusage(resource.RUSAGE_SELF)
         if cmd == "step":
-            if first_step is None:
-                first_step = time.perf_counter()
-                cpu0 = resource.getrusage(resource.RUSAGE_SELF)
             obs, rew, done, extras = env.step(torch.from_numpy(arg))
             conn.send((obs["policy"].numpy(), rew.numpy(), done.numpy(), extras["time_outs"].numpy(),
                        {k: float(v) for k, v in extras["log"].items()}))
         elif cmd == "rollout":
-            if first_step is None:
-                first_step = time.perf_counter()
-                cpu0 = resource.getrusage(resource.RUSAGE_SELF)
             actor, critic, num_steps = arg
             conn.send(collect(env, actor, critic, num_steps))
         elif cmd == "level":
@@ -97,7 +94,7 @@ def collect(env, actor, critic, num_steps: int) -> dict:
         out[k] = torch.stack(cols[k]).numpy()
     out["dist"] = tuple(torch.stack(p).numpy() for p in zip(*cols["dist"]))
     out["last_obs"] = o["policy"].numpy().copy()
-    env.timing["policy_s"] = env.timing.get("policy_s", 0.0) + policy_s
+    env.timing["policy_s"] += policy_s
     return out
 
 
@@ -153,8 +150,7 @@ class ParallelEnv(VecEnv):
         self.level = cfg.level
 
     def get_observations(self) -> TensorDict:
-        o = torch.from_numpy(self.obs.copy())
-        return TensorDict({"policy": o, "critic": o}, batch_size=[self.num_envs])
+        return obs_dict(self.obs.copy())
 
     def step(self, actions: torch.Tensor):
         a = actions.detach().cpu().numpy()
