@@ -211,7 +211,8 @@ def test_observer_fixed_trunk_free_swing_and_known_force():
 def standing_sim():
     """Go1 on a plane, joint PD (kp 60, kd 2). 0-1 s: settle at the home pose from z = 0.32. 1.0-1.4 s:
     shift the trunk over the FL-FR-RL triangle (feet targets -(6, 5, 0) cm in the trunk frame). 1.5-1.7 s:
-    raise the RR foot target by 8 cm. Detector and KF (trust = detector probability) run every step."""
+    raise the RR foot target by 8 cm. Detector (fused with the plan: RR in swing from 1.5 s) and KF
+    (trust = detector probability) run every step. FR carries only 19-32 N on three legs."""
     spec = mujoco.MjSpec.from_file(go1.mjcf_path())
     spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[5, 5, 0.1])
     m = spec.compile()
@@ -233,7 +234,8 @@ def standing_sim():
         q_des = go1.inverse_kinematics_b(target[None])[0].ravel()
         q, qd = d.qpos[7:].copy(), d.qvel[6:].copy()
         mujoco.mju_quat2Mat(R[0].reshape(-1), d.sensor("imu_quat").data)
-        contact, force_w = det.update(q[None], qd[None], tau[None], R)  # tau applied over the last step
+        plan = np.array([[1.0, 1.0, 1.0, float(t < 1.5)]])  # the gait plan, fused as in closed loop
+        contact, force_w = det.update(q[None], qd[None], tau[None], R, planned_contact=plan)  # last step's tau
         gyro, acc = d.sensor("imu_gyro").data[None].copy(), d.sensor("imu_acc").data[None].copy()
         p, v = kf.update(R, gyro, acc, q[None], qd[None], det.contact_prob)
         for key, val in zip(

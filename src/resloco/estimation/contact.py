@@ -203,7 +203,12 @@ class MomentumContactDetector:
         dt: update period (s).
         gain: observer gain K (1/s); the torque estimate is a first-order lag with time constant 1/K.
         threshold: world-vertical foot force (N) at which the force-based contact probability is 0.5
-            (Go1 standing ~31 N per foot, trot stance ~60 N).
+            (Go1 standing ~31 N per foot, trot stance ~60 N). 25 N (was 15 N): on 200 validation episodes
+            (seed 2000, not the eval set) res-all with π_RD on the KF survived 50.0 % with 25 N against
+            48.5 % with 15 N, tracked better (mean RMS velocity error 0.514 against 0.566 m/s) and its
+            velocity estimate erred less (0.118 against 0.123 m/s RMS); with the true contacts it
+            survived 51 % of the first 100 (15 N: 47 %). The lower threshold kept a lifting foot in
+            contact for longer, and with it the KF's still-foot velocity measurement.
         force_width: logistic width (N) of the force-based probability.
         plan_weight: weight of the planned contact in the fused probability (0 ignores the plan).
         hysteresis: contact switches on above 0.5 + hysteresis and off below 0.5 - hysteresis.
@@ -214,7 +219,7 @@ class MomentumContactDetector:
         num_envs: int,
         dt: float = 0.001,
         gain: float = 100.0,
-        threshold: float = 15.0,
+        threshold: float = 25.0,
         force_width: float = 4.0,
         plan_weight: float = 0.3,
         hysteresis: float = 0.1,

@@ -50,22 +50,25 @@ class BatchSim:
     def step(self, tau: np.ndarray, active: np.ndarray | None = None) -> None:
         """One physics step of every (active) world with joint torques tau (N, 12)."""
         self.tau[:] = tau
-        t, qpos, qvel, bias, step = self.t, self.qpos, self.qvel, self.leg_bias, mujoco.mj_step
+        qpos, qvel, bias, step, dt = self.qpos, self.qvel, self.leg_bias, mujoco.mj_step, self.dt
+        t = self.t.tolist()  # python floats: the same IEEE sums as numpy's, without per-element boxing
+        act = None if active is None else np.asarray(active, dtype=bool).tolist()
         imu = self._imu if self.imu_every_step else None
         for i, w in enumerate(self.worlds):
-            if active is not None and not active[i]:
+            if act is not None and not act[i]:
                 continue
-            d = w.data
             if t[i] >= w.next_event:
                 w.apply_events(t[i])
-            d.ctrl[:] = tau[i]
-            step(w.model, d)
-            t[i] += self.dt
-            qpos[i] = d.qpos
-            qvel[i] = d.qvel
-            bias[i] = d.qfrc_bias[6:]
+            ctrl, qp, qv, qb, sens = w.views
+            ctrl[:] = tau[i]
+            step(w.model, w.data)
+            t[i] += dt
+            qpos[i] = qp
+            qvel[i] = qv
+            bias[i] = qb
             if imu is not None:
-                imu[i] = d.sensordata
+                imu[i] = sens
+        self.t[:] = t
         self._imu_stale = imu is None
 
     @property
@@ -73,7 +76,7 @@ class BatchSim:
         """(N, 13) sensor readings after the latest step (read on demand: ground-truth runs never need them)."""
         if self._imu_stale:
             for i, w in enumerate(self.worlds):
-                self._imu[i] = w.data.sensordata
+                self._imu[i] = w.views[4]
             self._imu_stale = False
         return self._imu
 

@@ -114,6 +114,10 @@ class World:
         self.cfg = cfg
         self.model = build_model(cfg)
         self.data = mujoco.MjData(self.model)
+        d = self.data
+        self.views = (d.ctrl, d.qpos, d.qvel, d.qfrc_bias[6:], d.sensordata)
+        """Numpy views of the data arrays the batch copies every step (made once: the MuJoCo bindings build
+        a new array object on every attribute access)."""
         m = self.model
         self.trunk_id = m.body("trunk").id
         self.payload_id = m.body("payload").id
