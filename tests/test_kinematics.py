@@ -45,3 +45,11 @@ def test_composite_inertia_is_whole_robot():
     assert np.allclose(inertia, inertia.T)
     assert np.all(np.linalg.eigvalsh(inertia) > 0.1)  # several times the trunk's own
     assert np.linalg.norm(com) < 0.05
+
+
+def test_foot_kinematics_shares_trigonometry_exactly():
+    """The fused call the controller uses equals the two separate calls bit for bit."""
+    q = np.random.default_rng(3).uniform(-1.5, 1.5, (7, 4, 3))
+    pb, J = go1.foot_kinematics_b(q)
+    assert np.array_equal(pb, go1.foot_position_b(q))
+    assert np.array_equal(J, go1.foot_jacobian_b(q))

@@ -176,8 +176,7 @@ class Controller:
             self.gait.extend_hold(tilt, cfg.dt)
             cmd = np.where(self.gait.hold[:, None] > 0, 0.0, cmd)
         qL = state.q.reshape(N, 4, 3)
-        pb = go1.foot_position_b(qL)
-        J = go1.foot_jacobian_b(qL)
+        pb, J = go1.foot_kinematics_b(qL)
         feet_w = state.p_w[:, None, :] + rotate(state.R_wb, pb)
         self.feet_w = feet_w
         x = self.srb_state(state)

@@ -73,24 +73,22 @@ def _leg_vectors(q: np.ndarray):
     return s0, c0, s1, c1, s12, c12, vx, vy, vz
 
 
-def foot_position_b(q: np.ndarray) -> np.ndarray:
-    """Foot-sphere centres in the trunk frame. q: (N, 4, 3) -> (N, 4, 3)."""
-    s0, c0, _, _, _, _, vx, vy, vz = _leg_vectors(q)
-    out = np.empty(q.shape)
+def _foot_position(lv) -> np.ndarray:
+    s0, c0, _, _, _, _, vx, vy, vz = lv
+    out = np.empty(vx.shape + (3,))
     out[..., 0] = vx
     out[..., 1] = c0 * vy - s0 * vz
     out[..., 2] = s0 * vy + c0 * vz
     return out + HIP_OFFSETS_B
 
 
-def foot_jacobian_b(q: np.ndarray) -> np.ndarray:
-    """d foot_position_b / d q per leg. q: (N, 4, 3) -> (N, 4, 3, 3) with [..., row xyz, col joint]."""
-    s0, c0, s1, c1, s12, c12, _, vy, vz = _leg_vectors(q)
+def _foot_jacobian(lv) -> np.ndarray:
+    s0, c0, s1, c1, s12, c12, _, vy, vz = lv
     dvx1 = -THIGH_LENGTH * c1 - CALF_LENGTH * c12
     dvx2 = -CALF_LENGTH * c12
     dvz1 = THIGH_LENGTH * s1 + CALF_LENGTH * s12
     dvz2 = CALF_LENGTH * s12
-    J = np.zeros(q.shape + (3,))
+    J = np.zeros(lv[6].shape + (3, 3))
     # column 0: rotation about x of (vy, vz)
     J[..., 1, 0] = -s0 * vy - c0 * vz
     J[..., 2, 0] = c0 * vy - s0 * vz
@@ -101,6 +99,22 @@ def foot_jacobian_b(q: np.ndarray) -> np.ndarray:
     J[..., 1, 2] = -s0 * dvz2
     J[..., 2, 2] = c0 * dvz2
     return J
+
+
+def foot_position_b(q: np.ndarray) -> np.ndarray:
+    """Foot-sphere centres in the trunk frame. q: (N, 4, 3) -> (N, 4, 3)."""
+    return _foot_position(_leg_vectors(q))
+
+
+def foot_jacobian_b(q: np.ndarray) -> np.ndarray:
+    """d foot_position_b / d q per leg. q: (N, 4, 3) -> (N, 4, 3, 3) with [..., row xyz, col joint]."""
+    return _foot_jacobian(_leg_vectors(q))
+
+
+def foot_kinematics_b(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(foot_position_b(q), foot_jacobian_b(q)) with the trigonometry computed once."""
+    lv = _leg_vectors(q)
+    return _foot_position(lv), _foot_jacobian(lv)
 
 
 def inverse_kinematics_b(p_b: np.ndarray) -> np.ndarray:
