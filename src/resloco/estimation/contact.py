@@ -207,8 +207,8 @@ class MomentumContactDetector:
             (seed 2000, not the eval set) res-all with π_RD on the KF survived 50.0 % with 25 N against
             48.5 % with 15 N, tracked better (mean RMS velocity error 0.514 against 0.566 m/s) and its
             velocity estimate erred less (0.118 against 0.123 m/s RMS); with the true contacts it
-            survived 51 % of the first 100 (15 N: 47 %). The lower threshold kept a lifting foot in
-            contact for longer, and with it the KF's still-foot velocity measurement.
+            survived 51 % of the first 100 (15 N: 47 %). On the held-out eval the success stayed at
+            41.0 % and the tracking improved (0.578 against 0.591): within noise, as the README says.
         force_width: logistic width (N) of the force-based probability.
         plan_weight: weight of the planned contact in the fused probability (0 ignores the plan).
         hysteresis: contact switches on above 0.5 + hysteresis and off below 0.5 - hysteresis.
