@@ -41,10 +41,10 @@ class BatchSim:
             self._read(i)
 
     def _read(self, i: int) -> None:
-        d = self.worlds[i].data
-        self.qpos[i] = d.qpos
-        self.qvel[i] = d.qvel
-        self.leg_bias[i] = d.qfrc_bias[6:]
+        _, qp, qv, qb, _ = self.worlds[i].views
+        self.qpos[i] = qp
+        self.qvel[i] = qv
+        self.leg_bias[i] = qb
         self._imu_stale = True
 
     def step(self, tau: np.ndarray, active: np.ndarray | None = None) -> None:
