@@ -1,7 +1,9 @@
 """Tests for the base-state Kalman filter and the momentum contact detector.
 
-Synthetic KF data is generated from the leg kinematics (feet fixed in the world, IK for the joints), so it is
-exactly consistent with the filter's model; the contact detector runs on a real MuJoCo simulation.
+Synthetic KF data is generated from the leg kinematics (foot-sphere centres fixed in the world, IK for the
+joints), so it is exactly consistent with the filter's model without ``foot_rolling``, which those tests turn
+off; the rolling model is checked against MuJoCo's body velocities, and the contact detector runs on a real
+MuJoCo simulation.
 """
 
 from __future__ import annotations
@@ -78,7 +80,7 @@ def _run_kf(kf, trajs, contact, noise=None, rng=None):
 def test_kf_converges_from_wrong_velocity(gain_mode):
     """Start with v = 0 (true |v| ~ 0.1-0.25 m/s): after 1 s velocity error < 1 cm/s, position < 1 cm."""
     trajs = [_trajectory(1000, (0.10, -0.05), 0.2), _trajectory(1000, (-0.08, 0.12), -0.3, roll=-0.08)]
-    kf = LinearKF(2, dt=DT, gain_mode=gain_mode)
+    kf = LinearKF(2, dt=DT, gain_mode=gain_mode, foot_rolling=False)
     p0 = np.stack([tr["p"][0] - DT * tr["v"][0] for tr in trajs])
     kf.reset(p0, np.zeros((2, 3)), np.stack([tr["feet"] for tr in trajs]))
     P, V = _run_kf(kf, trajs, np.ones((2, 4)))
@@ -92,14 +94,14 @@ def test_kf_converges_from_wrong_velocity(gain_mode):
 def test_kf_ignores_swing_leg():
     """Leg FL circles in the air with trust 0: the estimate must not follow its (non-still) kinematics."""
     tr = _trajectory(1000, (0.10, 0.0), 0.0, swing_leg=0)
-    kf = LinearKF(1, dt=DT)
+    kf = LinearKF(1, dt=DT, foot_rolling=False)
     kf.reset(tr["p"][:1] - DT * tr["v"][:1], tr["v"][:1], tr["feet"][None])
     P, V = _run_kf(kf, [tr], np.array([[0.0, 1.0, 1.0, 1.0]]))
     assert np.abs(V[:, 0] - tr["v"]).max() < 0.01
     assert np.abs(P[-1, 0] - tr["p"][-1]).max() < 0.005
     # the same data with FL trusted is visibly corrupted without slip rejection (so the check above is
     # meaningful); with it (the default gate) the moving "stance" foot is mostly rejected
-    bad = LinearKF(1, dt=DT, slip_gate=None)
+    bad = LinearKF(1, dt=DT, slip_gate=None, foot_rolling=False)
     bad.reset(tr["p"][:1] - DT * tr["v"][:1], tr["v"][:1], tr["feet"][None])
     _, V_bad = _run_kf(bad, [tr], np.ones((1, 4)))
     err_bad = np.abs(V_bad[:, 0] - tr["v"]).max()
@@ -115,13 +117,46 @@ def test_kf_no_drift_with_noisy_sensors():
     """Robot standing still, bias-free noise (acc 0.5 m/s^2, gyro 0.01 rad/s, joints 1 mrad / 0.05 rad/s)
     for 3 s: position stays within 1 cm, velocity within 3 cm/s (1 cm/s averaged over the last second)."""
     tr = _trajectory(3000, (0.0, 0.0), 0.0, amp_z=0.0)
-    kf = LinearKF(1, dt=DT)
+    kf = LinearKF(1, dt=DT, foot_rolling=False)
     kf.reset(tr["p"][:1], np.zeros((1, 3)), tr["feet"][None])
     noise = dict(acc=0.5, gyro=0.01, q=1e-3, qd=0.05)
     P, V = _run_kf(kf, [tr], np.ones((1, 4)), noise, np.random.default_rng(0))
     assert np.abs(P[:, 0] - tr["p"]).max() < 0.01
     assert np.abs(V[:, 0]).max() < 0.03
     assert np.abs(V[-1000:, 0].mean(0)).max() < 0.01
+
+
+def test_kf_rolling_foot_velocity_matches_mujoco():
+    """With ``foot_rolling`` the per-leg velocity measurement is exact for a foot sphere that rolls without
+    slipping: MuJoCo body velocities, random posture and rates, the base velocity chosen so that the material
+    point under leg i's sphere is still (env i). Without the correction the error is r |w_foot| (cm/s)."""
+    m = mujoco.MjModel.from_xml_path(go1.mjcf_path())
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(5)
+    quat = np.array([1.0, 0.05, -0.08, 0.3]) + 0.02 * rng.standard_normal(4)
+    q, qd, w_b = go1.HOME_JOINTS + 0.2 * rng.standard_normal(12), 4.0 * rng.standard_normal(12), rng.standard_normal(3)
+    d.qpos[2], d.qpos[3:7], d.qpos[7:] = 0.3, quat / np.linalg.norm(quat), q
+    d.qvel[3:6], d.qvel[6:] = w_b, qd  # free-joint angular velocity is in the trunk frame
+    mujoco.mj_forward(m, d)
+    v_base = np.zeros((4, 3))
+    for i, leg in enumerate(go1.LEG_ORDER):
+        body, site = m.body(f"{leg}_foot").id, m.site(leg).id
+        vel = np.zeros(6)
+        mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, body, vel, 0)  # [w, v] world-aligned
+        point = d.site_xpos[site] - [0.0, 0.0, go1.FOOT_RADIUS]  # the sphere's lowest point
+        v_point = vel[3:] + np.cross(vel[:3], point - d.xipos[body])  # vel is about the body's CoM
+        v_base[i] = -v_point  # a base velocity that keeps that point still
+    R = np.tile(d.xmat[1].reshape(3, 3), (4, 1, 1))
+    args = (R, np.tile(w_b, (4, 1)), np.tile([0.0, 0.0, 9.81], (4, 1)), np.tile(q, (4, 1)), np.tile(qd, (4, 1)),
+            np.ones((4, 4)))
+    errs = {}
+    for rolling in (True, False):
+        kf = LinearKF(4, dt=DT, foot_rolling=rolling)
+        kf.update(*args)
+        meas = np.stack([kf._z[i, :, 4 + i] for i in range(4)])  # leg i's velocity measurement in env i
+        errs[rolling] = np.abs(meas - v_base).max()
+    assert errs[True] < 1e-9
+    assert errs[False] > 0.01
 
 
 def test_batched_spd_inverse():

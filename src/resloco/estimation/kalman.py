@@ -6,7 +6,10 @@ which makes the model linear with constant ``F`` and ``H``:
 
 * predict: ``p += v dt + a dt^2 / 2``, ``v += a dt``, ``a_w = R_wb @ acc_b + g``; feet are random walks.
 * measure, per leg ``i``: ``foot_i - p = R_wb @ foot_position_b(q_i)`` (IMU at the trunk origin),
-  ``v = -R_wb (J_i qd_i + w_b x p_b_i)`` (stance foot still) and ``foot_i.z = foot_radius`` (flat ground).
+  ``v = -R_wb (J_i qd_i + w_b x p_b_i) + w_foot_i x (r e_z)`` and ``foot_i.z = foot_radius`` (flat ground).
+  The last velocity term (``foot_rolling``) is the stance foot rolling without slip: its sphere's lowest
+  point is still, so its centre moves at ``w_foot x (r e_z)``, with ``w_foot`` the calf's angular
+  velocity (trunk rate plus the abduction, hip and knee rates).
 
 Swing legs: variances are scaled by ``swing_scale ** (1 - trust)``: a leg with trust 0 has a ``swing_scale``
 times larger foot random walk and velocity/height measurement variance, so trust blends smoothly; its
@@ -74,8 +77,9 @@ def _spd_inv(A: np.ndarray) -> np.ndarray:
 def _leg_kinematics(q: np.ndarray, qd: np.ndarray, out: np.ndarray) -> None:
     """Fused ``go1.foot_position_b`` and ``foot_jacobian_b(q) @ qd`` (same model, fewer numpy calls).
 
-    q, qd: (N, 4, 3). Writes out[:, :, 0:4] = foot_b and out[:, :, 4:8] = J qd as (xyz, leg).
-    out: (N, 3, >= 8)."""
+    q, qd: (N, 4, 3). Writes out[:, :, 0:4] = foot_b and out[:, :, 4:8] = J qd as (xyz, leg), and, if
+    out has 14 columns, out[:, :, 10:14] = the calf's angular velocity relative to the trunk (abduction
+    rate about x, hip + knee rate about the abducted y axis). out: (N, 3, >= 8)."""
     a = q.copy()
     a[..., 2] += a[..., 1]  # (q0, q1, q1 + q2)
     s, c = np.sin(a), np.cos(a)
@@ -92,6 +96,10 @@ def _leg_kinematics(q: np.ndarray, qd: np.ndarray, out: np.ndarray) -> None:
     out[:, 0, 4:8] = -_L1 * c[..., 1] * w1 - _L2 * c[..., 2] * w12
     out[:, 1, 4:8] = -qd[..., 0] * zz - s0 * dvz
     out[:, 2, 4:8] = qd[..., 0] * y + c0 * dvz
+    if out.shape[2] >= 14:  # the calf's (foot sphere's) angular velocity relative to the trunk, trunk frame
+        out[:, 0, 10:14] = qd[..., 0]
+        out[:, 1, 10:14] = w12 * c0
+        out[:, 2, 10:14] = w12 * s0
 
 
 def _riccati_step(P: np.ndarray, q_diag: np.ndarray, w: np.ndarray, dt: float):
@@ -167,6 +175,12 @@ class LinearKF:
             ``1 / (1 + (d / slip_gate)**2)``: a slipping foot stops dragging the estimate. The default,
             0.3 m/s, is three times ``meas_noise_vel``. On 100 validation episodes (seed 2000) res-dyn with
             π_RD on this filter survived 32 % with it, 27 % without it, and 33 % with 0.15.
+        foot_rolling: add the rolling foot sphere's centre velocity to the per-leg velocity measurement
+            (module docstring). A still sphere centre, without it, is biased: the centre of a 23 mm sphere
+            on a leg that sweeps through stance moves at several cm/s. On 400 validation episodes (seed
+            2000) res-all with π_RD on this filter: velocity-estimate error 0.141 m/s with it against
+            0.177 without, success 47.0 % against 46.25 % (11 / 8 episodes), mean RMS velocity error
+            0.516 against 0.525.
     """
 
     def __init__(
@@ -183,6 +197,7 @@ class LinearKF:
         swing_scale: float = 1e4,
         gain_mode: str = "scheduled",
         slip_gate: float | None = 0.3,
+        foot_rolling: bool = True,
     ):
         if gain_mode not in ("scheduled", "exact"):
             raise ValueError(f"unknown gain_mode {gain_mode!r}")
@@ -205,7 +220,8 @@ class LinearKF:
         self._x = np.zeros((num_envs, 3, 6))  # [env, axis, (p, v, f1..f4)]
         self._x[:, 2, 2:] = foot_radius
         self._z = np.zeros((num_envs, 3, 12))  # measurement buffer; height slots stay constant
-        self._buf = np.zeros((num_envs, 3, 10))
+        self.foot_rolling, self.foot_radius = bool(foot_rolling), float(foot_radius)
+        self._buf = np.zeros((num_envs, 3, 14 if self.foot_rolling else 10))
         self._z[:, 2, 8:12] = foot_radius
         if gain_mode == "exact":
             self._P = _initial_cov((num_envs, 2))
@@ -239,6 +255,10 @@ class LinearKF:
         z[:, :, 4:8] = -rot[:, :, 4:8] - (
             w_w[:, _R1, None] * rel_w[:, _R2] - w_w[:, _R2, None] * rel_w[:, _R1]
         )
+        if self.foot_rolling:  # the sphere's centre moves at w_foot x (r e_z) when it rolls without slip
+            w_f = w_w[:, :, None] + rot[:, :, 10:14]
+            z[:, 0, 4:8] += self.foot_radius * w_f[:, 1]
+            z[:, 1, 4:8] -= self.foot_radius * w_f[:, 0]
         a_w = rot[:, :, 9] + GRAVITY_W
         x[:, :, 0] += dt * x[:, :, 1] + (0.5 * dt * dt) * a_w
         x[:, :, 1] += dt * a_w
