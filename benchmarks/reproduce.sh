@@ -6,6 +6,8 @@ cd "$(dirname "$0")/.."
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 ROB=vanilla-mpc,res-dyn,res-all,res-dyn:learned,res-dyn:learned:kf,res-all:learned:kf
 resloco experiment nominal --out results/nominal
+python benchmarks/kf_bias.py > results/kf_bias.md
+python benchmarks/kf_bias.py --no-rolling > results/kf_bias_no_rolling.md
 resloco experiment robustness --controllers $ROB --out results/robustness
 resloco experiment robustness --controllers $ROB --payload 3 --out results/robustness_3kg
 resloco experiment rd-compare --estimator ground-truth --out results/rd_compare_gt
