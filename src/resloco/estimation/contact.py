@@ -209,6 +209,7 @@ class MomentumContactDetector:
             velocity estimate erred less (0.118 against 0.123 m/s RMS); with the true contacts it
             survived 51 % of the first 100 (15 N: 47 %). On the held-out eval the success stayed at
             41.0 % and the tracking improved (0.578 against 0.591): within noise, as the README says.
+            (All measured with the KF of then, before its rolling-foot term.)
         force_width: logistic width (N) of the force-based probability.
         plan_weight: weight of the planned contact in the fused probability (0 ignores the plan).
         hysteresis: contact switches on above 0.5 + hysteresis and off below 0.5 - hysteresis.
