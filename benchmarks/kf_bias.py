@@ -16,6 +16,7 @@ import numpy as np
 
 from resloco.estimation import kalman
 from resloco.experiments.episode import EpisodeConfig, run_episodes
+from resloco.planning.footstep import yaw_rotation
 
 COMMANDS = [(0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (-0.5, 0.0, 0.0), (1.0, 0.0, 0.0), (-1.0, 0.0, 0.0),
             (0.0, 0.5, 0.0), (0.0, -0.5, 0.0)]
@@ -33,10 +34,7 @@ def main() -> None:
     for c, r in zip(COMMANDS, res):
         tr = r["trace"]
         sel = tr["t"] > 2.0
-        yaw = tr["rpy"][sel, 2]
-        cy, sy = np.cos(yaw), np.sin(yaw)
-        v = tr["v_est"][sel]
-        v_h = np.c_[cy * v[:, 0] + sy * v[:, 1], -sy * v[:, 0] + cy * v[:, 1], v[:, 2]]
+        v_h = np.einsum("nji,nj->ni", yaw_rotation(tr["rpy"][sel, 2]), tr["v_est"][sel])  # as the trace's v_h
         b = (v_h - tr["v_h"][sel]).mean(0)
         vt = tr["v_h"][sel].mean(0)
         print(f"| {c[0]:g}, {c[1]:g}, {c[2]:g} | {b[0]:+.3f}, {b[1]:+.3f}, {b[2]:+.3f} | {vt[0]:+.3f}, {vt[1]:+.3f} "

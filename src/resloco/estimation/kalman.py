@@ -256,7 +256,7 @@ class LinearKF:
             w_w[:, _R1, None] * rel_w[:, _R2] - w_w[:, _R2, None] * rel_w[:, _R1]
         )
         if self.foot_rolling:  # the sphere's centre moves at w_foot x (r e_z) when it rolls without slip
-            w_f = w_w[:, :, None] + rot[:, :, 10:14]
+            w_f = w_w[:, 0:2, None] + rot[:, 0:2, 10:14]  # x, y rows: w x e_z has no z part
             z[:, 0, 4:8] += self.foot_radius * w_f[:, 1]
             z[:, 1, 4:8] -= self.foot_radius * w_f[:, 0]
         a_w = rot[:, :, 9] + GRAVITY_W
