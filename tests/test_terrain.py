@@ -180,3 +180,32 @@ def test_dr_terrain_probabilities_and_rng():
 def test_dr_ranges_validation(kwargs, name):
     with pytest.raises(ValueError, match=name):
         RandomizationRanges(**kwargs)
+
+
+def test_world_without_visual_meshes_steps_identically():
+    """World simulates without the visual meshes: on rough ground with a payload and a joint PD that keeps
+    the feet loaded and sliding, 400 steps give bitwise the same state as the full model."""
+    from resloco.robots import go1
+    from resloco.sim.world import World, WorldConfig, build_model
+
+    cfg = WorldConfig(terrain=TerrainConfig(kind="rough", height=0.06, seed=5, **SMALL), payload_mass=3.0,
+                      payload_at=0.0, friction=0.5)
+    world = World(cfg)
+    full = build_model(cfg)
+    assert world.model.ngeom < full.ngeom and world.model.nmesh == 0 < full.nmesh
+    assert world.model.nbuffer < full.nbuffer / 20
+    models, datas = (world.model, full), []
+    for m in models:
+        world.model, world.data = m, mujoco.MjData(m)
+        world.reset(rpy=(0.1, -0.05, 0.0), dz=0.03)
+        datas.append(world.data)
+    rng = np.random.default_rng(0)
+    target = go1.HOME_JOINTS + rng.normal(0.0, 0.2, (400, 12))
+    ncon = 0
+    for k in range(400):
+        for m, d in zip(models, datas):
+            d.ctrl[:] = 40.0 * (target[k] - d.qpos[7:]) - 1.0 * d.qvel[6:]
+            mujoco.mj_step(m, d)
+        ncon = max(ncon, datas[0].ncon)
+        assert np.array_equal(datas[0].qpos, datas[1].qpos), f"states differ at step {k}"
+    assert ncon >= 4 and np.array_equal(datas[0].qvel, datas[1].qvel)
