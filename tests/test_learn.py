@@ -337,3 +337,31 @@ def test_phase_bias_starts_a_fresh_run_there_and_shifts_a_resumed_one(tmp_path):
     sd = torch.load(ck, weights_only=False)["actor_state_dict"]
     assert float(sd["mlp.4.weight"].abs().max()) < 0.01
     assert torch.allclose(sd["mlp.4.bias"], torch.tensor([0.0] * 12 + [0.5] * 4))
+
+
+def test_resume_with_another_gamma_retrains_the_critic_first(tmp_path):
+    cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=1, ranges=FLAT),
+                      ppo=PPOConfig(num_steps_per_env=4, critic_warmup=1, learning_rate=1e-2), iterations=2,
+                      workers=1, save_every=1)
+    out = str(tmp_path / "run")
+    train(cfg, out, progress=False)  # iteration 0 critic only, iteration 1 moves the actor
+    ck = os.path.join(out, "checkpoint.pt")
+
+    def actor():
+        return {k: v.clone() for k, v in torch.load(ck, weights_only=False)["actor_state_dict"].items()}
+
+    a1 = actor()
+    # the same γ: no more critic-only iterations, the actor moves
+    train(replace(cfg, iterations=3), out, resume=True, progress=False)
+    a2 = actor()
+    assert any(not torch.equal(a1[k], a2[k]) for k in a1 if not k.startswith("obs_normalizer"))
+    # another γ: iteration 3 trains the critic alone (the actor is kept), iteration 4 moves it again
+    g = replace(cfg, ppo=replace(cfg.ppo, gamma=0.99))
+    train(replace(g, iterations=4), out, resume=True, progress=False)
+    a3 = actor()
+    assert all(torch.equal(a2[k], a3[k]) for k in a2 if not k.startswith("obs_normalizer"))
+    train(replace(g, iterations=5), out, resume=True, progress=False)
+    a4 = actor()
+    assert any(not torch.equal(a3[k], a4[k]) for k in a3 if not k.startswith("obs_normalizer"))
+    with open(os.path.join(out, "config.json")) as f:
+        assert json.load(f)["train"]["ppo"]["gamma"] == 0.99

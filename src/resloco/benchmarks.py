@@ -153,6 +153,7 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
     bare = num_envs * n_phys / (time.perf_counter() - t0)
     kinds = [w.cfg.terrain.kind for w in env.sim.worlds]
     del env, worlds
+    concurrent = _bare_concurrent(env_cfg, workers, n_phys)
     runs = {r: _train_run(env_cfg, workers, iterations, steps_per_env, r) for r in rollouts}
     main = runs[rollouts[0]]
     out = {
@@ -163,6 +164,10 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
         "physics_steps_per_s": float(bare),
         "physics_steps_per_s_all_workers_estimate": float(bare * workers),
         "bare_policy_step_equivalent_per_s": float(bare * workers / 10.0),
+        "physics_steps_per_s_all_workers_concurrent": concurrent,
+        "bare_policy_step_equivalent_per_s_concurrent": concurrent / 10.0,
+        "parallel_scaling_of_bare_physics": concurrent / (bare * workers),
+        "end_to_end_over_bare_concurrent": main["policy_steps_per_s"] / (concurrent / 10.0),
         "num_envs": num_envs, "workers": workers, "steps_per_env": steps_per_env,
         "terrain_mix": {k: kinds.count(k) for k in set(kinds)},
         "wall_s_including_start_up": main["wall_s_including_start_up"],
@@ -173,6 +178,41 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
         out[f"{r}_rollout"] = runs[r]
         out[f"{rollouts[0]}_over_{r}"] = main["policy_steps_per_s"] / runs[r]["policy_steps_per_s"]
     return out
+
+
+def _bare_worker(cfg, n_phys: int, barrier, queue) -> None:
+    from resloco.learn.env import ResidualFootstepEnv
+
+    env = ResidualFootstepEnv(cfg)
+    worlds = [(w.model, w.data) for w in env.sim.worlds]
+    barrier.wait()
+    t0 = time.perf_counter()
+    for _ in range(n_phys):
+        for m, d in worlds:
+            mujoco.mj_step(m, d)
+    queue.put((len(worlds) * n_phys, time.perf_counter() - t0))
+
+
+def _bare_concurrent(env_cfg, workers: int, n_phys: int) -> float:
+    """Bare ``mj_step`` rate of the same worlds split over ``workers`` processes that step at the same time
+    (the training's layout): what the machine's cores give together right now. On a shared host this can
+    be far below ``workers`` times the one-process rate, and it moves from minute to minute."""
+    import multiprocessing as mp
+    from dataclasses import replace
+
+    from resloco.learn.workers import split_counts
+
+    ctx = mp.get_context("spawn")
+    barrier, queue = ctx.Barrier(workers), ctx.Queue()
+    procs = [ctx.Process(target=_bare_worker, args=(replace(env_cfg, num_envs=n, seed=env_cfg.seed * 1000 + k),
+                                                    n_phys, barrier, queue), daemon=True)
+             for k, n in enumerate(split_counts(env_cfg.num_envs, workers))]
+    for p in procs:
+        p.start()
+    res = [queue.get() for _ in procs]
+    for p in procs:
+        p.join()
+    return float(sum(n for n, _ in res) / max(t for _, t in res))
 
 
 def _train_run(env_cfg, workers: int, iterations: int, steps_per_env: int, rollout: str) -> dict:

@@ -123,6 +123,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="with --resume: re-initialise the actor's output layer (near-zero residual) before "
                         "--phase-bias, then --critic-warmup critic-only iterations")
     t.add_argument("--critic-warmup", type=int, default=25, help="first iterations that train the critic only")
+    t.add_argument("--gamma", type=float, default=0.996,
+                   help="PPO discount (Table IV: 0.996); on --resume with another value, the first "
+                        "--critic-warmup iterations train the critic alone")
+    t.add_argument("--steps-per-env", type=int, default=200,
+                   help="policy steps per env in each PPO update (Table IV: 200)")
     t.add_argument("--lr", type=float, default=5e-4,
                    help="PPO learning rate (Table IV: 5e-4); on --resume it replaces the checkpoint's")
     t.add_argument("--lr-schedule", default="fixed", help="fixed (Table IV's 5e-4) | adaptive (rsl_rl's KL-driven)")
@@ -310,7 +315,12 @@ def cmd_train(a) -> int:
         raise ValueError(f"--phase-bias {a.phase_bias} is out of range; allowed: -1 to 1")
     if not a.lr > 0:
         raise ValueError(f"--lr {a.lr} must be > 0")
+    if not 0.0 < a.gamma < 1.0:
+        raise ValueError(f"--gamma {a.gamma} is out of range; allowed: 0 < gamma < 1")
+    if a.steps_per_env < 1:
+        raise ValueError(f"--steps-per-env {a.steps_per_env} must be >= 1")
     ppo = PPOConfig(init_std=a.init_std, critic_warmup=a.critic_warmup, schedule=a.lr_schedule, learning_rate=a.lr,
+                    gamma=a.gamma, num_steps_per_env=a.steps_per_env,
                     phase_init_bias=0.0 if a.resume else a.phase_bias,
                     **({} if a.phase_std is None else {"phase_init_std": a.phase_std}))
     res = train(TrainConfig(env=env, iterations=a.iterations, workers=a.workers, rollout=a.rollout,

@@ -252,6 +252,8 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
     ckpt = os.path.join(out, "checkpoint.pt")
     if resume and not os.path.exists(ckpt):
         raise ValueError(f"--resume: no checkpoint at {ckpt}")
+    prev_gamma = _previous_gamma(out) if resume else None
+    gamma_changed = prev_gamma is not None and prev_gamma != cfg.ppo.gamma
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     write_json(os.path.join(out, "config.json"), {"train": cfg, "git": git_revision(), "seed": cfg.seed,
@@ -298,8 +300,10 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
         for m in runner.alg.actor.mlp.modules():
             if isinstance(m, torch.nn.Linear) and m is not last:
                 m.requires_grad_(False)
-    # critic-only iterations: counted from the run's first iteration, or afresh after a changed head
-    warm_until = start + cfg.ppo.critic_warmup if resume and (reset_head or phase_shift) else cfg.ppo.critic_warmup
+    # critic-only iterations: counted from the run's first iteration, or afresh after a changed head or γ
+    # (the critic's values were learned for the old policy or the old discount)
+    afresh = resume and (reset_head or phase_shift or gamma_changed)
+    warm_until = start + cfg.ppo.critic_warmup if afresh else cfg.ppo.critic_warmup
     curve_path = os.path.join(out, "curve.csv")
     rows = _read_curve(curve_path) if resume else []
     rows = [r for r in rows if int(r["iteration"]) < start]
@@ -407,6 +411,15 @@ def _set_phase_std(actor, std: float) -> None:
             d.std_param[12:16] = std
         else:
             d.log_std_param[12:16] = float(np.log(std))
+
+
+def _previous_gamma(out: str) -> float | None:
+    """The discount the run in ``out`` was trained with (its config.json), or None if unknown."""
+    try:
+        with open(os.path.join(out, "config.json")) as f:
+            return float(json.load(f)["train"]["ppo"]["gamma"])
+    except (OSError, KeyError, TypeError, ValueError):
+        return None
 
 
 def _iteration(runner, env, num_steps: int, freeze_actor: bool = False, rollout: str = "sync") -> dict:
