@@ -365,3 +365,8 @@ def test_resume_with_another_gamma_retrains_the_critic_first(tmp_path):
     assert any(not torch.equal(a3[k], a4[k]) for k in a3 if not k.startswith("obs_normalizer"))
     with open(os.path.join(out, "config.json")) as f:
         assert json.load(f)["train"]["ppo"]["gamma"] == 0.99
+    # a resumed run with a bigger batch counts its policy steps on from where the run was
+    train(replace(g, iterations=6, ppo=replace(g.ppo, num_steps_per_env=8)), out, resume=True, progress=False)
+    with open(os.path.join(out, "curve.csv")) as f:
+        steps = [int(float(r["policy_steps"])) for r in csv.DictReader(f)]
+    assert steps == [8, 16, 24, 32, 40, 56]

@@ -332,7 +332,9 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
             stats = env.stats.pop()
             dt = time.time() - t_it
             hazard = stats.pop("falls_per_step") * cfg.env.episode_length
-            rows.append({"iteration": it, "policy_steps": (it + 1) * steps_per_it,
+            # counted on from the last row: a resumed run may use another batch size than its past
+            steps_before = int(float(rows[-1]["policy_steps"])) if rows else it * steps_per_it
+            rows.append({"iteration": it, "policy_steps": steps_before + steps_per_it,
                          "steps_per_s": steps_per_it / dt, **stats, "fall_hazard": hazard, "level": level,
                          "update_s": losses["update_s"],
                          **{f"loss_{k}": float(v) for k, v in losses.items() if k != "update_s"}})
