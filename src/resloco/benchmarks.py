@@ -146,11 +146,7 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
     env = ResidualFootstepEnv(env_cfg)
     worlds = [(w.model, w.data) for w in env.sim.worlds]
     n_phys = 200
-    t0 = time.perf_counter()
-    for _ in range(n_phys):
-        for m, d in worlds:
-            mujoco.mj_step(m, d)
-    bare = num_envs * n_phys / (time.perf_counter() - t0)
+    bare = num_envs * n_phys / _bare_steps(worlds, n_phys)
     kinds = [w.cfg.terrain.kind for w in env.sim.worlds]
     del env, worlds
     concurrent = _bare_concurrent(env_cfg, workers, n_phys)
@@ -180,17 +176,22 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
     return out
 
 
+def _bare_steps(worlds, n_phys: int) -> float:
+    """Wall time of n_phys bare mj_steps of every world, in turn (the batch's order)."""
+    t0 = time.perf_counter()
+    for _ in range(n_phys):
+        for m, d in worlds:
+            mujoco.mj_step(m, d)
+    return time.perf_counter() - t0
+
+
 def _bare_worker(cfg, n_phys: int, barrier, queue) -> None:
     from resloco.learn.env import ResidualFootstepEnv
 
     env = ResidualFootstepEnv(cfg)
     worlds = [(w.model, w.data) for w in env.sim.worlds]
     barrier.wait()
-    t0 = time.perf_counter()
-    for _ in range(n_phys):
-        for m, d in worlds:
-            mujoco.mj_step(m, d)
-    queue.put((len(worlds) * n_phys, time.perf_counter() - t0))
+    queue.put((len(worlds) * n_phys, _bare_steps(worlds, n_phys)))
 
 
 def _bare_concurrent(env_cfg, workers: int, n_phys: int) -> float:
@@ -198,15 +199,13 @@ def _bare_concurrent(env_cfg, workers: int, n_phys: int) -> float:
     (the training's layout): what the machine's cores give together right now. On a shared host this can
     be far below ``workers`` times the one-process rate, and it moves from minute to minute."""
     import multiprocessing as mp
-    from dataclasses import replace
 
-    from resloco.learn.workers import split_counts
+    from resloco.learn.workers import worker_configs
 
     ctx = mp.get_context("spawn")
     barrier, queue = ctx.Barrier(workers), ctx.Queue()
-    procs = [ctx.Process(target=_bare_worker, args=(replace(env_cfg, num_envs=n, seed=env_cfg.seed * 1000 + k),
-                                                    n_phys, barrier, queue), daemon=True)
-             for k, n in enumerate(split_counts(env_cfg.num_envs, workers))]
+    procs = [ctx.Process(target=_bare_worker, args=(c, n_phys, barrier, queue), daemon=True)
+             for c in worker_configs(env_cfg, workers)]
     for p in procs:
         p.start()
     res = [queue.get() for _ in procs]

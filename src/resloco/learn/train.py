@@ -418,8 +418,7 @@ def _set_phase_std(actor, std: float) -> None:
 def _previous_gamma(out: str) -> float | None:
     """The discount the run in ``out`` was trained with (its config.json), or None if unknown."""
     try:
-        with open(os.path.join(out, "config.json")) as f:
-            return float(json.load(f)["train"]["ppo"]["gamma"])
+        return float(load_config(out)["train"]["ppo"]["gamma"])
     except (OSError, KeyError, TypeError, ValueError):
         return None
 

@@ -125,6 +125,12 @@ def split_counts(num_envs: int, workers: int) -> list[int]:
     return [base + (1 if i < extra else 0) for i in range(workers)]
 
 
+def worker_configs(cfg: EnvConfig, workers: int) -> list[EnvConfig]:
+    """The env config of each worker: its slice of the envs, its own seed and dataset writer id."""
+    return [replace(cfg, num_envs=n, seed=cfg.seed * 1000 + k, writer_id=k)
+            for k, n in enumerate(split_counts(cfg.num_envs, workers))]
+
+
 class ParallelEnv(VecEnv):
     def __init__(self, cfg: EnvConfig, workers: int = 2, device: str = "cpu"):
         if workers < 1 or workers > cfg.num_envs:
@@ -139,10 +145,9 @@ class ParallelEnv(VecEnv):
         self.counts = split_counts(cfg.num_envs, workers)
         self.bounds = np.cumsum([0] + self.counts)
         self.conns, self.procs = [], []
-        for k, n in enumerate(self.counts):
+        for wcfg in worker_configs(cfg, workers):
             parent, child = ctx.Pipe()
-            p = ctx.Process(target=_worker, args=(child, replace(cfg, num_envs=n, seed=cfg.seed * 1000 + k,
-                                                                     writer_id=k)), daemon=True)
+            p = ctx.Process(target=_worker, args=(child, wcfg), daemon=True)
             p.start()
             self.conns.append(parent)
             self.procs.append(p)
