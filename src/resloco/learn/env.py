@@ -96,6 +96,11 @@ class EnvConfig:
     """Samples per on-disk chunk."""
     writer_id: int = 0
     """Dataset writer id (one per worker process)."""
+    fused_leg_loop: bool = True
+    """Run the nine leg-control ticks between two MPC ticks world by world in one compiled call
+    (:mod:`resloco.control.fused`): the same controller and physics, about 1.5x the throughput, equal to
+    the numpy path to ~1e-12 per tick but not bitwise. False keeps the batched numpy loop (the shipped
+    checkpoint's training ran on it)."""
 
     def first_push_time(self) -> float:
         """Earliest start of a random push (s): half a second after settling and the command ramp."""
@@ -143,6 +148,12 @@ class ResidualFootstepEnv(VecEnv):
             self.dataset = DatasetWriter(cfg.dataset_dir, cfg.writer_id, cfg.dataset_chunk, cfg.dataset_max_samples)
         self._f_prev = np.zeros((N, 12))
         self._acc = AccelerometerFilter(N, self.sim.dt) if self.dataset is not None else None
+        self._fused = None
+        if cfg.fused_leg_loop:
+            from resloco.control.fused import FusedLegLoop, unsupported
+
+            if unsupported(self.ctl) is None:
+                self._fused = FusedLegLoop(self.ctl, self.sim, self._acc)
         self.timing = {"steps": 0, "step_s": 0.0, "physics_s": 0.0, "controller_s": 0.0, "reset_s": 0.0,
                        "policy_s": 0.0}
         """Accumulated wall time of :meth:`step` and its parts (the MPC's own share is in
@@ -232,6 +243,13 @@ class ResidualFootstepEnv(VecEnv):
             t0 = clock()
             tau = self.ctl.step(self._state(), cmd)
             t1 = clock()
+            if self._fused is not None:  # this tick's physics and the leg ticks up to the next MPC tick
+                before = self._fused.timers.copy()
+                self._fused.run(self.decimation, first_bare=True)
+                t_ctl += t1 - t0 + self._fused.timers[0] - before[0]
+                t_sim += self._fused.timers[1] - before[1]
+                tau = self.ctl.last_tau
+                break
             self.sim.step(tau)
             if self._acc is not None:
                 self._acc.update(self.sim.imu[:, 0:3])

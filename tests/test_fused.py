@@ -1,0 +1,75 @@
+"""The compiled leg loop (resloco.control.fused) against the batched numpy controller it replaces."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from resloco.control.controller import ControllerConfig
+from resloco.control.fused import FusedLegLoop, unsupported
+from resloco.learn.env import EnvConfig, ResidualFootstepEnv
+from resloco.planning.gait import GaitConfig
+from resloco.sim.world import Push
+
+
+def _pair(tmp_path, controller: ControllerConfig):
+    cfg = EnvConfig(num_envs=4, seed=7, controller=controller, fused_leg_loop=False,
+                    dataset_dir=str(tmp_path / "a"))
+    a = ResidualFootstepEnv(cfg)
+    b = ResidualFootstepEnv(replace(cfg, fused_leg_loop=True, dataset_dir=str(tmp_path / "b")))
+    assert a._fused is None and b._fused is not None
+    # pushes that start and end between two MPC ticks, so the compiled loop has to stop for them
+    pushes = [Push(0.0333, (60.0, -20.0, 0.0), 0.0417), Push(0.3805, (0.0, 50.0, 0.0), 0.0191)]
+    for env in (a, b):
+        for w in env.sim.worlds[:2]:
+            w.set_pushes(pushes)
+    return a, b
+
+
+@pytest.mark.parametrize("controller", [
+    ControllerConfig(),
+    ControllerConfig(gait=GaitConfig(name="stand"), stance_bias=False, settle_kp=0.0, settle_kd=0.0),
+], ids=["trot", "stand-no-bias-no-settle-pd"])
+def test_fused_leg_loop_matches_numpy(tmp_path, controller):
+    a, b = _pair(tmp_path, controller)
+    g = torch.Generator().manual_seed(3)
+    pushed = swung = False
+    for _ in range(45):  # 0.45 s: settling (0.3 s or more), the trot's first switches, both pushes
+        act = 0.5 * torch.randn(4, 16, generator=g)
+        oa, ra, da, _ = a.step(act)
+        ob, rb, db, _ = b.step(act)
+        pushed |= bool(np.any(b.sim.worlds[0].data.xfrc_applied != 0))
+        swung |= not b.ctl.gait.stance.all()
+        np.testing.assert_allclose(b.sim.qpos, a.sim.qpos, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b.sim.qvel, a.sim.qvel, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(b.ctl.last_tau, a.ctl.last_tau, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(b.ctl.rd.value(), a.ctl.rd.value(), rtol=0, atol=1e-6)
+        np.testing.assert_allclose(b._acc.y, a._acc.y, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(b.ctl.feet_w, a.ctl.feet_w, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b.ctl.liftoff_w, a.ctl.liftoff_w, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b.ctl.gait.phase, a.ctl.gait.phase, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(b.ctl.gait.stance, a.ctl.gait.stance)
+        np.testing.assert_array_equal(b.sim.t, a.sim.t)
+        np.testing.assert_array_equal(db.numpy(), da.numpy())
+        np.testing.assert_allclose(ob["policy"].numpy(), oa["policy"].numpy(), rtol=0, atol=1e-5)
+        np.testing.assert_allclose(rb.numpy(), ra.numpy(), rtol=0, atol=1e-6)
+        assert a.ctl.tick == b.ctl.tick
+    assert pushed
+    if controller.gait.name == "trot":
+        assert swung, "the trot never lifted a foot: the test missed the swing path"
+    assert b._fused.timers[0] > 0 and b._fused.timers[1] > 0
+
+
+def test_fused_leg_loop_refuses_what_it_does_not_cover(tmp_path):
+    env = ResidualFootstepEnv(EnvConfig(num_envs=2, seed=1))
+    assert unsupported(env.ctl) is None
+    assert "state source" in unsupported(env.ctl, state_source="kf")
+    env.ctl.rd.source = "measured"
+    assert "commanded" in unsupported(env.ctl)
+    with pytest.raises(ValueError, match="cannot run this controller"):
+        FusedLegLoop(env.ctl, env.sim)
+    env.ctl.rd.source = "commanded"
+    loop = FusedLegLoop(env.ctl, env.sim)
+    with pytest.raises(ValueError, match="cross an MPC tick"):
+        loop.run(3)  # the controller is at tick 0: an MPC tick comes first
