@@ -68,6 +68,7 @@ def test_res_dyn_run_plots_the_residual(tmp_path, capsys):
         (["train", "--curriculum-start", "1.5"], "1.5"),
         (["train", "--gamma", "1.0"], "--gamma 1.0"),
         (["train", "--steps-per-env", "0"], "--steps-per-env 0"),
+        (["train", "--leg-loop", "cuda"], "cuda"),
     ],
 )
 def test_new_commands_reject_bad_input_in_one_line(argv, needle, capsys, tmp_path):

@@ -130,7 +130,7 @@ def bench_control(num_worlds: int = 100, seconds: float = 1.0) -> dict:
 
 
 def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, steps_per_env: int = 200,
-                rollouts: tuple[str, ...] = ("async", "sync")) -> dict:
+                rollouts: tuple[str, ...] = ("async", "sync"), numpy_leg_loop: bool = True) -> dict:
     """End-to-end PPO throughput (collection + update) on the Table I mixed terrain, beside the bare
     MuJoCo rate of the same worlds (no controller, no learning) measured in the same run. One short
     training run per rollout mode (``TrainConfig.rollout``); the first is the headline, the others are
@@ -138,7 +138,10 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
 
     Iterations as in training (200 steps per env, actor and critic updated); the figure is the median
     over the iterations after the first, whose 2 s all start from a reset: every robot settling on
-    four feet at once, with QPs twice the size of a trot's."""
+    four feet at once, with QPs twice the size of a trot's.
+
+    ``numpy_leg_loop``: also run the headline rollout with the batched numpy leg loop instead of the
+    compiled one (``EnvConfig.fused_leg_loop=False``), for the ratio between the two in the same run."""
     from resloco.learn.env import EnvConfig, ResidualFootstepEnv
 
     env_cfg = EnvConfig(num_envs=num_envs, seed=123)
@@ -150,7 +153,13 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
     kinds = [w.cfg.terrain.kind for w in env.sim.worlds]
     del env, worlds
     concurrent = _bare_concurrent(env_cfg, workers, n_phys)
-    runs = {r: _train_run(env_cfg, workers, iterations, steps_per_env, r) for r in rollouts}
+    from dataclasses import replace
+
+    runs = {rollouts[0]: _train_run(env_cfg, workers, iterations, steps_per_env, rollouts[0])}
+    ref = None
+    if numpy_leg_loop:  # right after the headline run: the host's speed drifts over minutes
+        ref = _train_run(replace(env_cfg, fused_leg_loop=False), workers, iterations, steps_per_env, rollouts[0])
+    runs.update({r: _train_run(env_cfg, workers, iterations, steps_per_env, r) for r in rollouts[1:]})
     main = runs[rollouts[0]]
     out = {
         "rollout": rollouts[0],
@@ -173,6 +182,9 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
     for r in rollouts[1:]:
         out[f"{r}_rollout"] = runs[r]
         out[f"{rollouts[0]}_over_{r}"] = main["policy_steps_per_s"] / runs[r]["policy_steps_per_s"]
+    if ref is not None:
+        out[f"{rollouts[0]}_rollout_numpy_leg_loop"] = ref
+        out["compiled_over_numpy_leg_loop"] = main["policy_steps_per_s"] / ref["policy_steps_per_s"]
     return out
 
 

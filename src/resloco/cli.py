@@ -109,6 +109,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--rollout", default="async",
                    help="async (each worker runs the policy on its envs for the whole rollout; default) | sync "
                         "(the main process runs the policy, every env step waits for all workers)")
+    t.add_argument("--leg-loop", default="compiled",
+                   help="compiled (the nine leg ticks between two MPC ticks run world by world in one numba call; "
+                        "default) | numpy (the batched numpy loop, which the shipped checkpoint was trained on)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--save-every", type=int, default=5)
     t.add_argument("--randomize-mpc-weights", action="store_true")
@@ -292,12 +295,15 @@ def cmd_train(a) -> int:
             raise ValueError(f"{flag} {v} must be >= {lo}")
     if a.workers > a.num_envs:
         raise ValueError(f"--workers {a.workers} must not exceed --num-envs {a.num_envs}")
+    if a.leg_loop not in ("compiled", "numpy"):
+        raise ValueError(f"--leg-loop {a.leg_loop!r} is not known; allowed: compiled, numpy")
     if not a.fall_penalty <= 0:
         raise ValueError(f"--fall-penalty {a.fall_penalty} is invalid; allowed: <= 0 (the reward of a fall tick)")
     env = EnvConfig(num_envs=a.num_envs, seed=a.seed,
                     ranges=RandomizationRanges(randomize_mpc_weights=a.randomize_mpc_weights),
                     dataset_dir=a.dataset, dataset_max_samples=a.dataset_max_samples,
-                    dataset_env_stride=a.dataset_env_stride, r_fail=a.fall_penalty)
+                    dataset_env_stride=a.dataset_env_stride, r_fail=a.fall_penalty,
+                    fused_leg_loop=a.leg_loop == "compiled")
     if not 0.0 <= a.curriculum_start <= 1.0:
         raise ValueError(f"--curriculum-start {a.curriculum_start} is invalid; allowed: 0 to 1")
     cur = CurriculumConfig(enabled=not a.no_curriculum, start=a.curriculum_start)
