@@ -172,6 +172,7 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
         "physics_steps_per_s_all_workers_concurrent": concurrent,
         "bare_policy_step_equivalent_per_s_concurrent": concurrent / 10.0,
         "parallel_scaling_of_bare_physics": concurrent / (bare * workers),
+        "bare_steps_in_a_row_per_world": BARE_RUN,
         "end_to_end_over_bare_concurrent": main["policy_steps_per_s"] / (concurrent / 10.0),
         "num_envs": num_envs, "workers": workers, "steps_per_env": steps_per_env,
         "terrain_mix": {k: kinds.count(k) for k in set(kinds)},
@@ -188,12 +189,19 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
     return out
 
 
-def _bare_steps(worlds, n_phys: int) -> float:
-    """Wall time of n_phys bare mj_steps of every world, in turn (the batch's order)."""
+BARE_RUN = 10
+"""The bare bench steps each world this many times in a row before the next one, as training does since
+the compiled leg loop (one MPC period of 10 steps per world). Stepping the worlds in turn, one step each,
+costs more: each step then finds its world's data evicted by the others."""
+
+
+def _bare_steps(worlds, n_phys: int, run: int = BARE_RUN) -> float:
+    """Wall time of n_phys bare mj_steps of every world, ``run`` steps of one world at a time."""
     t0 = time.perf_counter()
-    for _ in range(n_phys):
+    for _ in range(n_phys // run):
         for m, d in worlds:
-            mujoco.mj_step(m, d)
+            for _ in range(run):
+                mujoco.mj_step(m, d)
     return time.perf_counter() - t0
 
 
