@@ -169,7 +169,13 @@ class ConvexMPC:
         # stage j now is stage j + 1 of the previous call; the new last stage repeats the old last one
         slot = js * 4 + ls
         warm_src = np.minimum(js + 1, H - 1) * 4 + ls
-        pat = (nf, first, ls[first], gather, 12 * J3 + L3, f_nom, self._constraints(nf), slot, warm_src)
+        # the same as flat indices into a (H·4, 7) multiplier row, in daqp's order [bounds; rows]: one
+        # gather reads the warm start, one scatter stores the new multipliers
+        warm_idx = np.concatenate([(7 * warm_src[:, None] + np.arange(3)).ravel(),
+                                   (7 * warm_src[:, None] + 3 + np.arange(4)).ravel()])
+        slot_idx = np.concatenate([(7 * slot[:, None] + np.arange(3)).ravel(),
+                                   (7 * slot[:, None] + 3 + np.arange(4)).ravel()])
+        pat = (nf, first, ls[first], gather, 12 * J3 + L3, f_nom, self._constraints(nf), slot_idx, warm_idx)
         cache[key] = pat
         if len(cache) > self.PATTERN_CACHE:  # phase residuals make many patterns: keep the recent ones
             cache.popitem(last=False)
@@ -257,16 +263,16 @@ class ConvexMPC:
                 out[n] = 0.0
                 self._lam[n] = 0.0
                 continue
-            nf, first_rows, first_legs, gather, fidx, f_nom, cons, slot, warm_src = pat
+            nf, first_rows, first_legs, gather, fidx, f_nom, cons, slot_idx, warm_idx = pat
             Hqp = HF[n].ravel()[gather]
             Hqp.flat[:: 3 * nf + 1] += 2.0 * cfg.w_u
             fqp = f_full[n, fidx] + f_nom
             A, lb, ub, lA, uA = cons
             warm = None
             if cfg.warm_start:
-                shifted = self._lam[n, warm_src]  # (nf, 7): [3 bounds, 4 pyramid rows]
+                shifted = self._lam[n].ravel()[warm_idx]  # [3 bounds per force; 4 pyramid rows per force]
                 if shifted.any():
-                    warm = np.concatenate([shifted[:, :3].ravel(), shifted[:, 3:].ravel()])
+                    warm = shifted
             t2 = time.perf_counter()
             u, ok, lam_new = qp.solve(cfg.solver, Hqp, fqp, A, lb, ub, lA, uA, warm)
             t3 = time.perf_counter()
@@ -280,8 +286,7 @@ class ConvexMPC:
                 lam = self._lam[n]
                 lam[:] = 0.0
                 if lam_new is not None:
-                    lam[slot, :3] = lam_new[: 3 * nf].reshape(nf, 3)
-                    lam[slot, 3:] = lam_new[3 * nf:].reshape(nf, 4)
+                    lam.ravel()[slot_idx] = lam_new
             u0 = np.zeros((4, 3))
             u0[first_legs] = u.reshape(nf, 3)[first_rows]
             out[n] = u0

@@ -20,12 +20,27 @@ def check_solver(name: str) -> str:
     return name
 
 
+_DAQP_BOUNDS: dict = {}
+
+
+def _daqp_bounds(lb, ub, lA, uA):
+    """daqp's stacked (upper, lower, sense) for these bound arrays, cached by their identity: the MPC
+    passes the same cached arrays for every problem with the same number of stance forces."""
+    key = (id(lb), id(ub), id(lA), id(uA))
+    hit = _DAQP_BOUNDS.get(key)
+    if hit is None or hit[0] is not lb or hit[1] is not ub or hit[2] is not lA or hit[3] is not uA:
+        bu = np.concatenate([ub, uA])
+        hit = (lb, ub, lA, uA, bu, np.concatenate([lb, lA]), np.zeros(bu.shape[0], dtype=np.int32))
+        if len(_DAQP_BOUNDS) > 256:
+            _DAQP_BOUNDS.clear()
+        _DAQP_BOUNDS[key] = hit
+    return hit[4], hit[5], hit[6]
+
+
 def solve_daqp(H, f, A, lb, ub, lA, uA, warm=None):
     import daqp
 
-    bu = np.concatenate([ub, uA])
-    bl = np.concatenate([lb, lA])
-    sense = np.zeros(bu.shape[0], dtype=np.int32)
+    bu, bl, sense = _daqp_bounds(lb, ub, lA, uA)
     if warm is not None and warm.shape == bu.shape:
         x, _, flag, info = daqp.solve(H, f, A, bu, bl, sense, dual_start=warm)
     else:

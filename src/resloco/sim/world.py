@@ -140,6 +140,10 @@ class World:
         self._geom_class[self.shin_geoms] = 2
         self._geom_class[self.foot_geoms] = 1
         self._geom_class[self.ground_geoms] = 0
+        # per geom pair, what its contact means: bit 0 a body (trunk, hip, thigh) on the ground, bit 1 a shin
+        c = self._geom_class
+        other = np.where(c[:, None] == 0, c[None, :], np.where(c[None, :] == 0, c[:, None], 1))
+        self._pair_flags = ((other == 3) * 1 + (other == 2) * 2).astype(np.int8)
         self._trunk_mass0 = float(m.body_mass[self.trunk_id])
         self._trunk_inertia0 = m.body_inertia[self.trunk_id].copy()
         self._trunk_ipos0 = m.body_ipos[self.trunk_id].copy() - np.asarray(cfg.com_offset)
@@ -229,6 +233,6 @@ class World:
         d = self.data
         if d.ncon == 0:
             return False, False
-        c = self._geom_class[d.contact.geom]  # (ncon, 2)
-        other = np.where(c[:, 0] == 0, c[:, 1], np.where(c[:, 1] == 0, c[:, 0], 1))
-        return bool(np.any(other == 3)), bool(np.any(other == 2))
+        g = d.contact.geom  # (ncon, 2)
+        f = int(np.bitwise_or.reduce(self._pair_flags[g[:, 0], g[:, 1]]))
+        return bool(f & 1), bool(f & 2)
