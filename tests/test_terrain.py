@@ -209,3 +209,33 @@ def test_world_without_visual_meshes_steps_identically():
         ncon = max(ncon, datas[0].ncon)
         assert np.array_equal(datas[0].qpos, datas[1].qpos), f"states differ at step {k}"
     assert ncon >= 4 and np.array_equal(datas[0].qvel, datas[1].qvel)
+
+
+@pytest.mark.parametrize("kind", ["flat", "rough"])
+def test_bad_contact_matches_the_contact_list_by_body_name(kind):
+    """World.bad_contact (a geom-pair flag table) against the contact list read by body names: a trunk,
+    hip or thigh on the ground is a body contact, a calf a shin contact, a foot neither; robot-robot
+    contacts count for nothing. A robot dropped tilted and kicked by random torques makes all four
+    combinations."""
+    from resloco.sim.world import World, WorldConfig
+
+    w = World(WorldConfig(terrain=TerrainConfig(kind=kind, height=0.08) if kind != "flat" else TerrainConfig()))
+    m, d = w.model, w.data
+    names = [m.body(m.geom_bodyid[g]).name for g in range(m.ngeom)]
+    rng = np.random.default_rng(1)
+    w.reset(rpy=(0.6, 0.3, 0.0))
+    seen = set()
+    for _ in range(2500):
+        d.ctrl[:] = rng.normal(0.0, 8.0, 12)
+        mujoco.mj_step(m, d)
+        body = shin = False
+        for c in range(d.ncon):
+            g0, g1 = d.contact.geom[c]
+            if (m.geom_bodyid[g0] == 0) == (m.geom_bodyid[g1] == 0):
+                continue  # robot-robot
+            other = names[g1] if m.geom_bodyid[g0] == 0 else names[g0]
+            body |= other == "trunk" or other.endswith(("_hip", "_thigh"))
+            shin |= other.endswith("_calf")
+        assert w.bad_contact() == (body, shin)
+        seen.add((body, shin))
+    assert {(True, False), (False, False), (True, True)} <= seen
