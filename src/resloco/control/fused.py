@@ -3,19 +3,19 @@
 Why: :class:`~resloco.control.controller.Controller` is vectorised numpy over the N worlds of a batch, so
 every 1 kHz tick runs the leg control for all worlds and then steps every world once. Each ``mj_step``
 then finds its world's model and data (about 100-200 kB) evicted by the 49 others and by numpy's own
-temporaries: in the training env a step took about twice as long as the same steps replayed world
-after world (``resloco bench train`` shows the effect; session-12 notes in ``benchmarks/README.md``).
-The nine ticks between two MPC solves need nothing from the other worlds, so :class:`FusedLegLoop`
-runs them world by world inside one compiled call: for each world, nine times (leg control,
-``mj_step``), with ``mj_step`` called straight into MuJoCo's C library on the world's own ``mjModel`` /
-``mjData``. The tick that solves the MPC stays in numpy, batched over the worlds.
+temporaries: inside training a step cost 87 µs against 45 µs this way (``benchmarks/leg_loop_probe.py``
+and ``resloco bench train``; README, "Training throughput"). The nine ticks between two MPC solves need
+nothing from the other worlds, so :class:`FusedLegLoop` runs them world by world inside one compiled
+call: for each world, the MPC tick's ``mj_step`` and then nine times (leg control, ``mj_step``), with
+``mj_step`` called straight into MuJoCo's C library on the world's own ``mjModel`` / ``mjData``. The
+tick that solves the MPC stays in numpy, batched over the worlds.
 
 The compiled tick is the numpy one written out per world, in the same order of operations: kinematics
 and the ground-truth state from qpos / qvel, the analytic residual's observation and low-pass, the gait
 scheduler's step with its settling hold, the swing reference and swing PD, the stance forces through Jᵀ,
 leg compensation, the settling PD and the torque clip. It is not bitwise the numpy path: numpy's
 transcendental functions (SIMD) and its BLAS products round differently in the last bit, so the two
-agree to about 1e-12 after a tick (``tests/test_fused.py``) and drift apart over seconds of closed loop
+agree to about 1e-14 after an env step (``tests/test_fused.py``) and drift apart over seconds of closed loop
 as any two floating-point orders do. Scenario events (pushes, a payload attaching) stop a world's run at
 the event's time; the caller applies the event in Python and goes on.
 

@@ -99,7 +99,7 @@ class EnvConfig:
     fused_leg_loop: bool = True
     """Run the nine leg-control ticks between two MPC ticks world by world in one compiled call
     (:mod:`resloco.control.fused`): the same controller and physics, about 1.5x the throughput, equal to
-    the numpy path to ~1e-12 per tick but not bitwise. False keeps the batched numpy loop (the shipped
+    the numpy path to ~1e-14 after an env step but not bitwise. False keeps the batched numpy loop (the shipped
     checkpoint's training ran on it)."""
 
     def first_push_time(self) -> float:
