@@ -152,8 +152,13 @@ class ResidualFootstepEnv(VecEnv):
         if cfg.fused_leg_loop:
             from resloco.control.fused import FusedLegLoop, unsupported
 
-            if unsupported(self.ctl) is None:
+            why = unsupported(self.ctl)
+            if why is None:
                 self._fused = FusedLegLoop(self.ctl, self.sim, self._acc)
+            else:
+                import warnings
+
+                warnings.warn(f"compiled leg loop not used ({why}); the numpy loop runs instead", stacklevel=2)
         self.timing = {"steps": 0, "step_s": 0.0, "physics_s": 0.0, "controller_s": 0.0, "reset_s": 0.0,
                        "policy_s": 0.0}
         """Accumulated wall time of :meth:`step` and its parts (the MPC's own share is in
