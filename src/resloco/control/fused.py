@@ -30,6 +30,7 @@ import ctypes
 import ctypes.util
 import glob
 import os
+from functools import lru_cache
 
 import numpy as np
 from numba import carray, njit, types
@@ -66,14 +67,7 @@ def _c_functions():
     return step, clock
 
 
-_C = None
-
-
-def c_functions():
-    global _C
-    if _C is None:
-        _C = _c_functions() or False
-    return _C or None
+c_functions = lru_cache(maxsize=1)(_c_functions)
 
 
 _CLOCK_MONOTONIC = 1
@@ -429,10 +423,19 @@ class FusedLegLoop:
                                cfg.stance_bias], dtype=np.bool_)
         self.kp = np.ascontiguousarray(np.broadcast_to(ctl.kp, (3,)), dtype=float)
         self.kd = np.ascontiguousarray(np.broadcast_to(ctl.kd, (3,)), dtype=float)
+        self.com_b = np.ascontiguousarray(ctl.com_b, dtype=float)
+        self.inertia_inv = ctl.rd._inertia_inv if ctl.rd is not None else np.linalg.inv(ctl.inertia_b)
+        if acc is not None and not sim.imu_every_step:
+            raise ValueError("the accelerometer filter needs a BatchSim made with imu_every_step=True")
+        N = sim.num_envs
+        self._no_rd = (np.zeros(12), 0.0, np.zeros((N, 12)), np.zeros((N, 12)), np.zeros((N, 12)),
+                       np.zeros((N, 4, 3)), np.zeros((N, 4, 3)), np.zeros(N, dtype=np.bool_))
+        """Stand-ins for the residual's arrays when there is none (the kernel's signature is fixed)."""
+        self._no_acc = (np.zeros((N, 3)), np.zeros(3))
         self.timers = np.zeros(2)
         """Accumulated [controller, physics] seconds spent in the compiled loop."""
         self._worlds: list = []
-        self._addr = np.zeros((sim.num_envs, 7), dtype=np.int64)
+        self._addr = np.zeros((N, 7), dtype=np.int64)
 
     def _addresses(self) -> np.ndarray:
         worlds = self.sim.worlds
@@ -484,23 +487,16 @@ class FusedLegLoop:
             rd._feet_prev = np.array(rd._feet_prev, dtype=float)
             rd_args = (rd.filter.a, float(rd.clip), rd.filter.y, rd.raw, rd._x_prev, rd._u_prev,
                        rd._feet_prev, rd._valid)
-            inertia_inv = rd._inertia_inv
         else:
-            z = np.zeros((N, 12))
-            rd_args = (np.zeros(12), 0.0, z, z.copy(), z.copy(), np.zeros((N, 4, 3)), np.zeros((N, 4, 3)),
-                       np.zeros(N, dtype=np.bool_))
-            inertia_inv = np.linalg.inv(ctl.inertia_b)
+            rd_args = self._no_rd
         acc = self.acc
-        acc_y, acc_a = (acc.lp.y, acc.lp.a) if acc is not None else (np.zeros((N, 3)), np.zeros(3))
-        if acc is not None and not sim.imu_every_step:
-            raise ValueError("the accelerometer filter needs a BatchSim made with imu_every_step=True")
+        acc_y, acc_a = (acc.lp.y, acc.lp.a) if acc is not None else self._no_acc
         done = np.zeros(N, dtype=np.int64)
         bare = np.full(N, bool(first_bare))
         if first_bare:
             sim.tau[:] = ctl.last_tau
         while worlds.size:
-            self._call(worlds, todo, bare, done, addr, next_event, acc_y, acc_a, acc is not None, inertia_inv,
-                       rd_args)
+            self._call(worlds, todo, bare, done, addr, next_event, acc_y, acc_a, acc is not None, rd_args)
             bare = bare & (done == 0)
             todo = todo - done
             left = todo > 0
@@ -513,13 +509,13 @@ class FusedLegLoop:
         ctl.tick += n_ctl
         sim._imu_stale = not sim.imu_every_step
 
-    def _call(self, worlds, todo, bare, done, addr, next_event, acc_y, acc_a, has_acc, inertia_inv, rd_args):
+    def _call(self, worlds, todo, bare, done, addr, next_event, acc_y, acc_a, has_acc, rd_args):
         ctl, sim, gait = self.ctl, self.sim, self.ctl.gait
         rd_a, rd_clip, rd_y, rd_raw, x_prev, u_prev, feet_prev, rd_valid = rd_args
         _run(self._step_fn, self._clock, worlds, todo, bare, done, addr, next_event, sim.t, float(sim.dt), sim.qpos,
              sim.qvel, sim.leg_bias, sim._imu, sim.tau, bool(sim.imu_every_step), acc_y, acc_a, bool(has_acc),
              self.timers, self.geo, self.ctl_par, self.gait_par, self.flags, self.kp, self.kd,
-             np.ascontiguousarray(ctl.com_b, dtype=float), inertia_inv, float(ctl.mass), rd_a, rd_clip,
+             self.com_b, self.inertia_inv, float(ctl.mass), rd_a, rd_clip,
              gait.phase, gait.segment_stance, gait.stance, gait.hold, gait.held,
              np.ascontiguousarray(gait._dur_swing, dtype=float), ctl.liftoff_w, ctl.foothold_w, ctl.ground_z,
              ctl.feet_w, ctl.x, np.ascontiguousarray(ctl.u_w, dtype=float), ctl.last_tau, ctl.walk_time,

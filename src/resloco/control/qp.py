@@ -25,10 +25,11 @@ _DAQP_BOUNDS: dict = {}
 
 def _daqp_bounds(lb, ub, lA, uA):
     """daqp's stacked (upper, lower, sense) for these bound arrays, cached by their identity: the MPC
-    passes the same cached arrays for every problem with the same number of stance forces."""
+    passes the same cached arrays for every problem with the same number of stance forces. An entry holds
+    its four arrays, so their ids cannot be reused while it is cached."""
     key = (id(lb), id(ub), id(lA), id(uA))
     hit = _DAQP_BOUNDS.get(key)
-    if hit is None or hit[0] is not lb or hit[1] is not ub or hit[2] is not lA or hit[3] is not uA:
+    if hit is None:
         bu = np.concatenate([ub, uA])
         hit = (lb, ub, lA, uA, bu, np.concatenate([lb, lA]), np.zeros(bu.shape[0], dtype=np.int32))
         if len(_DAQP_BOUNDS) > 256:

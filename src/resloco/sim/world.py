@@ -136,12 +136,11 @@ class World:
         calves = {m.body(f"{leg}_calf").id for leg in go1.LEG_ORDER}
         self.shin_geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] in calves])
         # geom class for the contact tests: 0 ground, 1 foot, 2 shin (calf), 3 any other robot geom
-        self._geom_class = np.full(m.ngeom, 3, dtype=np.int8)
-        self._geom_class[self.shin_geoms] = 2
-        self._geom_class[self.foot_geoms] = 1
-        self._geom_class[self.ground_geoms] = 0
+        c = np.full(m.ngeom, 3, dtype=np.int8)
+        c[self.shin_geoms] = 2
+        c[self.foot_geoms] = 1
+        c[self.ground_geoms] = 0
         # per geom pair, what its contact means: bit 0 a body (trunk, hip, thigh) on the ground, bit 1 a shin
-        c = self._geom_class
         other = np.where(c[:, None] == 0, c[None, :], np.where(c[None, :] == 0, c[:, None], 1))
         self._pair_flags = ((other == 3) * 1 + (other == 2) * 2).astype(np.int8)
         self._trunk_mass0 = float(m.body_mass[self.trunk_id])
