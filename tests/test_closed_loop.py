@@ -93,3 +93,41 @@ def test_phase_residual_speeds_up_the_whole_plan(tmp_path):
     starts = np.flatnonzero(np.diff(stance) == 1)
     period = np.diff(starts).mean() * 0.01  # traces at 100 Hz
     assert period == pytest.approx(0.6 / 1.3, abs=0.03)
+
+
+@pytest.mark.parametrize("vy", [0.5, -0.5])
+def test_walks_sideways_without_lag(vy):
+    """±0.5 m/s sideways: the mean lateral velocity is within 0.05 m/s of the command (the LIP neutral
+    point and the integrated position reference) and the sagittal sway stays small."""
+    res = run_episodes([EpisodeConfig(cmd=(0.0, vy, 0.0), duration=4.0)])[0]
+    s, tr = res["summary"], res["trace"]
+    assert s["success"], s
+    late = tr["t"] > 2.0
+    assert abs(tr["v_h"][late, 1].mean() - vy) < 0.05
+    assert np.sqrt(np.mean(tr["v_h"][late, 0] ** 2)) < 0.12
+
+
+def test_residual_dynamics_holds_a_head_payload_in_place():
+    """6 kg on the head (0.25 m ahead of the trunk origin), trotting in place: with the analytic residual
+    the robot neither falls nor creeps forward (mean planar speed < 0.05 m/s) and keeps its pitch."""
+    from resloco.sim.world import WorldConfig
+
+    world = WorldConfig(payload_mass=6.0, payload_pos=(0.25, 0.0, 0.05), payload_at=1.0)
+    res = run_episodes([EpisodeConfig(world=world, cmd=(0.0, 0.0, 0.0), duration=5.0)], controller="res-dyn")[0]
+    s, tr = res["summary"], res["trace"]
+    assert s["success"], s
+    sel = np.flatnonzero(tr["t"] >= 2.0)
+    drift = np.linalg.norm(tr["p"][sel[-1], :2] - tr["p"][sel[0], :2]) / (tr["t"][sel[-1]] - tr["t"][sel[0]])
+    assert drift < 0.05
+    assert np.abs(tr["rpy"][sel, 1]).max() < 0.1
+
+
+def test_table_three_command_holds_on_flat_ground():
+    """1 m/s while turning at 1 rad/s (the paper's Table III command): no fall, and the reference turning
+    with the command keeps the centripetal lag small (mean v_y error < 0.1 m/s)."""
+    res = run_episodes([EpisodeConfig(cmd=(1.0, 0.0, 1.0), duration=5.0)])[0]
+    s, tr = res["summary"], res["trace"]
+    assert s["success"], s
+    late = tr["t"] > 2.0
+    assert abs(tr["v_h"][late, 1].mean()) < 0.1
+    assert abs(tr["omega"][late, 2].mean() - 1.0) < 0.05

@@ -174,3 +174,37 @@ def test_shifted_warm_start_gives_the_cold_solution_in_fewer_iterations():
             daqp.solve = orig
     np.testing.assert_allclose(forces[True], forces[False], atol=1e-4)
     assert np.mean(iters[True]) < 0.7 * np.mean(iters[False])
+
+
+def test_reference_follows_the_commanded_arc_and_integrates_the_yaw():
+    """The MPC's reference turns with the command: the velocity at each step is the command rotated by the
+    yaw predicted at that step, positions integrate it, and the desired yaw integrates ω_z (held within
+    max_yaw_error of the robot's yaw) instead of restarting from the measured yaw every tick."""
+    from resloco.control.controller import Controller, ControllerConfig
+
+    cfg = ControllerConfig()
+    ctl = Controller(1, cfg)
+    ctl.p_des_xy[:] = [0.3, -0.2]
+    ctl.yaw_des[:] = 0.4
+    x0 = np.zeros((1, 12))
+    cmd = np.array([[1.0, 0.2, 1.0]])
+    ref = ctl._reference(x0, cmd)[0]
+    H, dt = cfg.mpc.horizon, cfg.mpc.dt
+    t = (np.arange(H) + 1) * dt
+    yaw = 0.4 + t
+    np.testing.assert_allclose(ref[:, 5], yaw)
+    np.testing.assert_allclose(ref[:, 6], np.cos(yaw) * 1.0 - np.sin(yaw) * 0.2)
+    np.testing.assert_allclose(ref[:, 7], np.sin(yaw) * 1.0 + np.cos(yaw) * 0.2)
+    np.testing.assert_allclose(ref[:, 0], 0.3 + np.cumsum(ref[:, 6]) * dt)
+    np.testing.assert_allclose(ref[:, 11], 1.0)
+    # the desired yaw runs ahead of a robot that does not turn, up to max_yaw_error
+    from resloco.control.state import RobotState
+
+    state = RobotState(p_w=np.array([[0.0, 0.0, 0.3]]), R_wb=np.eye(3)[None], rpy=np.zeros((1, 3)),
+                       v_w=np.zeros((1, 3)), omega_b=np.zeros((1, 3)), q=np.tile(go1.HOME_JOINTS, (1, 1)),
+                       qd=np.zeros((1, 12)), leg_bias=np.zeros((1, 12)))
+    ctl.reset(state)
+    ctl.gait.hold[:] = 0.0
+    for k in range(300):
+        ctl.step(state, np.array([[0.0, 0.0, 1.0]]))
+    assert ctl.yaw_des[0] - ctl.x[0, 5] == pytest.approx(cfg.max_yaw_error)

@@ -99,8 +99,10 @@ def test_footholds_symmetric_for_symmetric_state():
     np.testing.assert_allclose(p[0, [0, 2]], p[1, [0, 2]], atol=1e-12)
     np.testing.assert_allclose(p[0, 1], -p[1, 1], atol=1e-12)
     np.testing.assert_allclose(p[2, 1], -p[3, 1], atol=1e-12)
-    # Raibert term: v·T/2 ahead of the hip, plus the capture-point feedback k·(v − v_des), plus v_des·t
-    expected_dx = 0.5 * 0.3 * 0.4 + FootstepConfig().k_cp * (0.4 - 0.5) + 0.5 * 0.15
+    # neutral point of the inverted pendulum, v·tanh(ωT/2)/ω ahead of the hip (ω = √(g/z)), plus the
+    # capture-point feedback k·(v − v_des), plus v_des·t
+    w = np.sqrt(9.81 / 0.3)
+    expected_dx = 0.4 * np.tanh(w * 0.15) / w + FootstepConfig().k_cp * (0.4 - 0.5) + 0.5 * 0.15
     assert p[0, 0] - 0.1881 == pytest.approx(expected_dx)
 
 
@@ -145,3 +147,24 @@ def test_per_leg_stance_time_matches_the_scalar_one():
     short = plan_footholds(*args, np.array([[0.2, 0.3, 0.3, 0.3]]), np.zeros((1, 4)), FootstepConfig())
     np.testing.assert_allclose(short[0, 1:], scalar[0, 1:], atol=1e-12)
     assert short[0, 0, 0] < scalar[0, 0, 0]  # a shorter stance needs a shorter Raibert step
+
+
+def test_lip_neutral_point_is_shorter_than_raibert_and_makes_the_pendulum_symmetric():
+    """The LIP neutral offset puts the CoM over the foot at mid-stance: integrating the pendulum
+    x'' = ω² (x − p) from the touchdown state over one stance returns the same speed."""
+    from dataclasses import replace
+
+    v, T, z = 0.5, 0.3, 0.3
+    args = (np.array([[0.0, 0.0, z]]), np.zeros(1), np.array([[v, 0.0, 0.0]]), np.array([[v, 0.0, 0.0]]),
+            np.zeros((1, 4)), T, np.zeros((1, 4)))
+    cfg = FootstepConfig(k_cp=0.0)
+    lip = plan_footholds(*args, cfg)[0, 0, 0] - 0.1881
+    raibert = plan_footholds(*args, replace(cfg, lip_neutral=False))[0, 0, 0] - 0.1881
+    assert raibert == pytest.approx(0.5 * T * v)
+    assert 0.7 * raibert < lip < 0.9 * raibert
+    w2, x, xd, dt = 9.81 / z, -lip, v, 1e-5  # CoM relative to the foot, touching down now
+    for _ in range(int(round(T / dt))):
+        xd += w2 * x * dt
+        x += xd * dt
+    assert xd == pytest.approx(v, rel=2e-3)
+    assert x == pytest.approx(lip, rel=2e-3)

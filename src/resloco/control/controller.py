@@ -21,6 +21,11 @@ from resloco.planning.gait import GaitConfig, GaitScheduler
 from resloco.robots import go1
 
 
+def _wrap(a: np.ndarray) -> np.ndarray:
+    """Angle wrapped to [-π, π)."""
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
 class ResidualDynamics(Protocol):
     """Supplies f̂_res (N, 12), constant over the MPC horizon. ``observe`` is called at 1 kHz."""
 
@@ -56,8 +61,10 @@ class ControllerConfig:
     """Leg-control period (s)."""
     mpc_period: float = 0.01
     """MPC update period (s): 100 Hz. Independent of the prediction step ``mpc.dt``."""
-    max_position_error: float = 0.02
+    max_position_error: float = 0.15
     """The desired xy position integrates the command; it is kept within this distance of the robot (m)."""
+    max_yaw_error: float = 0.1
+    """The desired yaw integrates the commanded yaw rate; it is kept within this angle of the robot's (rad)."""
     stance_bias: bool = True
     """Also add the leg bias torques on stance legs (else swing legs only)."""
     compensate_legs: bool = True
@@ -106,6 +113,7 @@ class Controller:
         self.x = np.zeros((N, 12))
         self.x_ref = np.zeros((N, 12))
         self.p_des_xy = np.zeros((N, 2))
+        self.yaw_des = np.zeros(N)
         self.v_mean_w = np.zeros((N, 3))
         self.last_tau = np.zeros((N, 12))
         self.walk_time = np.zeros(N)
@@ -136,7 +144,9 @@ class Controller:
         self.foothold_w[mask] = feet[mask]
         self.heuristic_w[mask] = feet[mask]
         self.ground_z[mask] = feet[mask, :, 2] - go1.FOOT_RADIUS
-        self.p_des_xy[mask] = self.srb_state(state)[mask, 0:2]
+        x = self.srb_state(state)
+        self.p_des_xy[mask] = x[mask, 0:2]
+        self.yaw_des[mask] = x[mask, 5]
         self.v_mean_w[mask] = state.v_w[mask]
         self.walk_time[mask] = 0.0
         self.tick = 0
@@ -153,15 +163,23 @@ class Controller:
         return np.concatenate([state.p_w + com_w, state.rpy, v_com, state.omega_b], axis=1)
 
     def _reference(self, x0: np.ndarray, cmd: np.ndarray) -> np.ndarray:
+        """The reference over the horizon: the commanded arc from the desired pose (p_des, ψ_des), the
+        velocity turning with the yaw the command predicts at each step (so the MPC plans the
+        centripetal acceleration of a turn), the height above the ground under the feet."""
         H, dt = self.cfg.mpc.horizon, self.cfg.mpc.dt
-        Rz = yaw_rotation(x0[:, 5])
-        v_w = np.einsum("nij,nj->ni", Rz, np.c_[cmd[:, :2], np.zeros(len(cmd))])
-        t = (np.arange(H) + 1.0)[None, :, None] * dt
-        ref = np.zeros((x0.shape[0], H, 12))
-        ref[:, :, 0:2] = self.p_des_xy[:, None, :] + v_w[:, None, :2] * t
+        N = x0.shape[0]
+        t = (np.arange(H) + 1.0) * dt
+        yaw = self.yaw_des[:, None] + cmd[:, None, 2] * t[None, :]  # (N, H)
+        c, s = np.cos(yaw), np.sin(yaw)
+        vx = c * cmd[:, None, 0] - s * cmd[:, None, 1]
+        vy = s * cmd[:, None, 0] + c * cmd[:, None, 1]
+        ref = np.zeros((N, H, 12))
+        ref[:, :, 0] = self.p_des_xy[:, None, 0] + np.cumsum(vx, axis=1) * dt
+        ref[:, :, 1] = self.p_des_xy[:, None, 1] + np.cumsum(vy, axis=1) * dt
         ref[:, :, 2] = (self.ground_z.mean(axis=1) + self.cfg.body_height + self.com_b[2])[:, None]
-        ref[:, :, 5] = x0[:, None, 5] + cmd[:, None, 2] * t[..., 0]
-        ref[:, :, 6:8] = v_w[:, None, :2]
+        ref[:, :, 5] = yaw
+        ref[:, :, 6] = vx
+        ref[:, :, 7] = vy
         ref[:, :, 11] = cmd[:, None, 2]
         return ref
 
@@ -231,6 +249,9 @@ class Controller:
         n = np.linalg.norm(e, axis=1, keepdims=True)
         e *= np.minimum(1.0, cfg.max_position_error / np.maximum(n, 1e-9))
         self.p_des_xy = x[:, 0:2] + e
+        # desired yaw: integrates the commanded yaw rate, held within max_yaw_error of the robot
+        e_yaw = _wrap(self.yaw_des + cmd[:, 2] * cfg.mpc_period - x[:, 5])
+        self.yaw_des = x[:, 5] + np.clip(e_yaw, -cfg.max_yaw_error, cfg.max_yaw_error)
         x_ref = self._reference(x, cmd)
         self.x_ref = x_ref[:, 0]
         if self.rd is not None:

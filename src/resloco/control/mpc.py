@@ -46,8 +46,8 @@ class MPCConfig:
     axis_p: tuple[float, float, float] = (1.0, 1.0, 5.0)
     axis_phi: tuple[float, float, float] = (0.5, 0.5, 1.0)
     axis_v: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    axis_omega: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    mu: float = 0.5
+    axis_omega: tuple[float, float, float] = (0.3, 0.3, 1.0)
+    mu: float = 0.3
     """Friction coefficient of the pyramid (the controller's belief, not the simulator's)."""
     f_min: float = 0.0
     """Lower bound on a stance foot's normal force (N)."""

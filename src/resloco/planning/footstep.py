@@ -30,14 +30,17 @@ class FootstepConfig:
     √(z/g) ≈ 0.17 over-corrects."""
     k_cp_lateral: float = 0.03
     """Capture-point gain on the lateral (v − v_des) (s)."""
-    raibert_lateral: float = 0.6
+    raibert_lateral: float = 1.0
     """Lateral Raibert term T_st/2·(v̄_y + c·(v_y − v̄_y)), v̄_y the velocity averaged over about a gait
     cycle: the full term on the oscillation (c = 1) answers the trot's own sway and sustains it, which
     costs most at speed; the mean (a drift, or lateral walking) keeps the full term."""
     max_offset: float = 0.3
     """Clip of the horizontal heuristic offset from the hip (m)."""
-    hip_width_extra: float = 0.0
+    hip_width_extra: float = -0.02
     """Extra lateral offset of the nominal foothold beyond the thigh joint (m)."""
+    lip_neutral: bool = True
+    """Neutral-point term from the linear inverted pendulum: v·tanh(ω T_st/2)/ω, ω = √(g/z) (the CoM
+    crosses the support line at mid-stance), instead of Raibert's v·T_st/2."""
     predict_with_measured: bool = False
     """Predict where the hip will be at touchdown with the measured velocity (True) or the command.
     With the command, a robot slower than commanded places its feet too far ahead and brakes itself."""
@@ -102,11 +105,16 @@ def plan_footholds(
     # in the yaw-aligned frame: Raibert term (lateral part scaled) and capture-point feedback, per leg
     v_h = np.einsum("nji,nj->ni", Rz, v)
     e_h = v_h - np.einsum("nji,nj->ni", Rz, v_des_w)
-    off_h = 0.5 * t_st[..., None] * v_h[:, None, :]
+    if cfg.lip_neutral:
+        w = np.sqrt(GRAVITY / height)[:, None]
+        half = np.tanh(w * 0.5 * t_st) / w
+    else:
+        half = 0.5 * t_st
+    off_h = half[..., None] * v_h[:, None, :]
     # lateral: full Raibert term on the gait-cycle mean velocity (drift, lateral walking), damped on the
     # oscillation about it (the trot's own sway)
     vy_mean = v_h[:, 1] if v_mean_w is None else np.einsum("nji,nj->ni", Rz, v_mean_w)[:, 1]
-    off_h[..., 1] = 0.5 * t_st * (vy_mean + cfg.raibert_lateral * (v_h[:, 1] - vy_mean))[:, None]
+    off_h[..., 1] = half * (vy_mean + cfg.raibert_lateral * (v_h[:, 1] - vy_mean))[:, None]
     off_h[..., 0] += cfg.k_cp * e_h[:, None, 0]
     off_h[..., 1] += cfg.k_cp_lateral * e_h[:, None, 1]
     offset = np.einsum("nij,nlj->nli", Rz, off_h) + centrifugal[:, None, :]
