@@ -205,6 +205,6 @@ def test_reference_follows_the_commanded_arc_and_integrates_the_yaw():
                        qd=np.zeros((1, 12)), leg_bias=np.zeros((1, 12)))
     ctl.reset(state)
     ctl.gait.hold[:] = 0.0
-    for k in range(300):
+    for _ in range(300):
         ctl.step(state, np.array([[0.0, 0.0, 1.0]]))
     assert ctl.yaw_des[0] - ctl.x[0, 5] == pytest.approx(cfg.max_yaw_error)
