@@ -16,6 +16,7 @@ from resloco.control.mpc import ConvexMPC, MPCConfig
 from resloco.control.srbd import cross, rotate, rotate_t
 from resloco.control.state import RobotState
 from resloco.control.swing import swing_reference
+from resloco.planning.foothold_map import FootholdMapConfig, select_footholds
 from resloco.planning.footstep import FootstepConfig, plan_footholds, yaw_rotation
 from resloco.planning.gait import GaitConfig, GaitScheduler
 from resloco.robots import go1
@@ -41,6 +42,9 @@ class ControllerConfig:
     mpc: MPCConfig = field(default_factory=MPCConfig)
     gait: GaitConfig = field(default_factory=GaitConfig)
     footstep: FootstepConfig = field(default_factory=FootstepConfig)
+    foothold_map: FootholdMapConfig | None = field(default_factory=FootholdMapConfig)
+    """Move footholds to flat ground on the height map and set them on it (None: blind footholds at the
+    height of each leg's previous touchdown). Used when :attr:`Controller.terrains` is set."""
     body_height: float = go1.NOMINAL_HEIGHT
     """Trunk-origin height above the mean ground height under the feet (m)."""
     swing_height: float = 0.08
@@ -119,6 +123,9 @@ class Controller:
         self.walk_time = np.zeros(N)
         """Time since settling ended (s), per env: commands ramp in from there."""
         self._holding = np.zeros(N, dtype=bool)
+        self.terrains: list | None = None
+        """Per env, the :class:`~resloco.sim.terrain.TerrainConfig` whose heightfield is the height map
+        (set by the episode runner and the training env), or None."""
 
     # ------------------------------------------------------------------ residual interface
     def set_footstep_residual(self, dp_h: np.ndarray | None = None, dphi: np.ndarray | None = None) -> None:
@@ -241,6 +248,8 @@ class Controller:
                                           t_st, self.ground_z, cfg.footstep, v_mean_w=self.v_mean_w)
         self.foothold_w = self.heuristic_w + dp_w
         self.foothold_w[..., 2] = self.heuristic_w[..., 2]
+        if cfg.foothold_map is not None and self.terrains is not None:
+            self.foothold_w = select_footholds(self.terrains, self.foothold_w, cfg.foothold_map)
         contact = gait.contact_plan(H, cfg.mpc.dt)
         lever = np.where(gait.stance[..., None], feet_w, self.foothold_w)
         # desired position: integrates the command, held within max_position_error of the robot

@@ -121,6 +121,7 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
     sim.reset(rpy=[e.init_rpy for e in episodes], dz=[e.init_dz for e in episodes])
     ctl = make_controller(controller, N, ctrl_cfg, rd=rd, rd_source=rd_source, policy=policy,
                           rd_checkpoint=rd_checkpoint)
+    ctl.terrains = [e.world.terrain for e in episodes]
     pol = ctl.footstep_policy
     shadow = hasattr(ctl.rd, "shadow_value")
     measured = getattr(ctl.rd, "source", None) == "measured"

@@ -133,6 +133,7 @@ class ResidualFootstepEnv(VecEnv):
         self.sim = BatchSim([self._world_config(p, i) for i, p in enumerate(self._params)],
                             imu_every_step=cfg.dataset_dir is not None)
         self.ctl = make_controller("res-dyn", N, cfg.controller)
+        self.ctl.terrains = [w.cfg.terrain for w in self.sim.worlds]
         self.decimation = cfg.controller.decimation
         self.cmd = np.zeros((N, 3))
         self.cmd_now = np.zeros((N, 3))
@@ -210,6 +211,7 @@ class ResidualFootstepEnv(VecEnv):
             self._payload_pos[i] = self._draw_payload_pos(i)
             if self._episode_count[i] % self.cfg.rebuild_every == 0:
                 self.sim.worlds[i] = World(self._world_config(p, i))
+                self.ctl.terrains[i] = self.sim.worlds[i].cfg.terrain
             else:
                 self.sim.worlds[i].randomize(friction=p.friction, payload_mass=p.payload_mass,
                                              com_offset=tuple(p.com_offset), payload_pos=self._payload_pos[i])
