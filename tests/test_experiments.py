@@ -85,3 +85,17 @@ def test_paired_comparison_counts_discordant_episodes():
     assert sign_test_p(2, 1) == 1.0
     assert sign_test_p(10, 0) == pytest.approx(2 / 1024)
     assert paired_comparisons({"a": ep([True])}) == {}
+
+
+def test_push_sequence_variants_are_seeded_shuffles_of_the_scenario():
+    from resloco.experiments.robustness import RobustnessScenario
+
+    sc = RobustnessScenario()
+    assert sc.variant(0) is sc
+    vs = [sc.variant(k) for k in range(1, 6)]
+    assert vs[0] == sc.variant(1)  # seeded
+    for v in vs:
+        assert sorted(v.directions) == sorted(sc.directions)
+        assert 0.8 * sc.push_force <= v.push_force <= 1.2 * sc.push_force
+        assert v.t_pushes == sc.t_pushes and v.payload_mass == sc.payload_mass
+    assert len({v.directions for v in vs}) > 1 and len({v.push_force for v in vs}) == 5

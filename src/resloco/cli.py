@@ -75,6 +75,8 @@ def _parser() -> argparse.ArgumentParser:
     x.add_argument("--estimator", default="kf", help="rd-compare: state fed to π_RD: kf | ground-truth")
     x.add_argument("--payload", type=float, default=6.0, help="robustness: payload mass (kg)")
     x.add_argument("--push-force", type=float, default=60.0, help="robustness: push force (N)")
+    x.add_argument("--variants", type=int, default=5,
+                   help="robustness: seeded variants of the push sequence (shuffled order, magnitude x U[0.8, 1.2])")
     x.add_argument("--out", default=None)
     x.add_argument("--policy", default=None, help="robustness: π_RF checkpoint for res-all (default: the shipped one)")
     x.add_argument("--seeds", type=int, default=20)
@@ -259,8 +261,11 @@ def cmd_experiment(a) -> int:
         names = None if a.controllers is None else [c.strip() for c in a.controllers.split(",") if c.strip()]
         for c in names or ():
             parse_variant(c)
+        if not 0 <= a.variants <= 1000:
+            raise ValueError(f"--variants {a.variants} out of range; allowed: 0 to 1000")
         robustness_experiment(out, controllers=names, policy=a.policy, rd_checkpoint=a.rd_checkpoint,
-                              scenario=RobustnessScenario(payload_mass=a.payload, push_force=a.push_force))
+                              scenario=RobustnessScenario(payload_mass=a.payload, push_force=a.push_force),
+                              variants=a.variants)
     elif a.name == "rd-compare":
         from resloco.experiments.episode import check_estimator
         from resloco.experiments.robustness import rd_compare_experiment

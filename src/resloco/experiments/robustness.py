@@ -10,7 +10,7 @@ and over push impulse, per controller, as tables and heat maps.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -18,9 +18,13 @@ from resloco.experiments.episode import EpisodeConfig, run_episodes
 from resloco.experiments.report import write_json
 from resloco.sim.world import Push, WorldConfig
 
-PAPER_TABLE_II = {"vanilla-mpc": ("0.0211", "failed", "-"), "res-dyn": ("0.0223", "0.0266", "failed"),
+PAPER_TABLE_II = {"vanilla-mpc": ("0.0216", "failed", "failed"), "res-dyn": ("0.0118", "0.0538", "failed"),
                   "res-all": ("0.0212", "0.0197", "0.0695")}
-"""Roll RMS (rad) per phase A / B / C from the paper's Table II."""
+"""Roll RMS (rad) per phase A / B / C from the paper's Table II ("Experimental Result of Robustness Test")."""
+
+
+VARIANT_SEED = 7000
+"""Seed base of the push-sequence variants (:meth:`RobustnessScenario.variant`)."""
 
 
 @dataclass(frozen=True)
@@ -44,6 +48,16 @@ class RobustnessScenario:
     def world(self) -> WorldConfig:
         return WorldConfig(payload_mass=self.payload_mass, payload_pos=self.payload_pos,
                            payload_at=self.t_payload, pushes=self.pushes())
+
+    def variant(self, k: int) -> RobustnessScenario:
+        """Seeded variant k ≥ 1 of the push sequence: the four directions in a random order and the
+        magnitude scaled by U[0.8, 1.2] (variant 0 is the scenario itself)."""
+        if k == 0:
+            return self
+        rng = np.random.default_rng(VARIANT_SEED + k)
+        order = rng.permutation(len(self.directions))
+        return replace(self, directions=tuple(self.directions[j] for j in order),
+                       push_force=float(self.push_force * rng.uniform(0.8, 1.2)))
 
     def phases(self) -> dict[str, tuple[float, float]]:
         return {"A": (1.0, self.t_payload), "B": (self.t_payload + 0.5, self.t_pushes[0]),
@@ -73,16 +87,17 @@ def default_controllers() -> tuple[str, ...]:
 
 def robustness_experiment(out: str = "runs/robustness", controllers=None,
                           scenario: RobustnessScenario = RobustnessScenario(), policy: str | None = None,
-                          progress: bool = True, rd_checkpoint: str | None = None) -> dict:
-    """Each controller is a variant "controller[:rd[:estimator]]" as in ``resloco eval``."""
-    from resloco.experiments.evaluate import parse_variant
-
+                          progress: bool = True, rd_checkpoint: str | None = None, variants: int = 0) -> dict:
+    """Each controller is a variant "controller[:rd[:estimator]]" as in ``resloco eval``. With
+    ``variants`` > 0 each controller also runs that many seeded variants of the push sequence
+    (:meth:`RobustnessScenario.variant` 1..variants): how many it survives, by the fall rule and the strict
+    one (no shin contact either), goes into ``variants`` of the result and below the table."""
     controllers = default_controllers() if controllers is None else tuple(controllers)
-    variants = [parse_variant(c) for c in controllers]
+    parsed = variants_of(controllers)
     os.makedirs(out, exist_ok=True)
     ep = EpisodeConfig(world=scenario.world(), cmd=(0.0, 0.0, 0.0), duration=scenario.duration)
     rows, traces = {}, {}
-    for name, (ctl, rd, est) in zip(controllers, variants):
+    for name, (ctl, rd, est) in zip(controllers, parsed):
         res = run_episodes([ep], controller=ctl, progress=progress, policy=policy, rd=rd, estimator=est,
                            rd_checkpoint=rd_checkpoint)[0]
         tr, s = res["trace"], res["summary"]
@@ -92,8 +107,18 @@ def robustness_experiment(out: str = "runs/robustness", controllers=None,
                       "drift_B": _drift(tr, *scenario.phases()["B"])}
         traces[name] = tr
         np.savez_compressed(os.path.join(out, f"trace_{name.replace(':', '_')}.npz"), **tr)
-    write_json(os.path.join(out, "robustness.json"), {"scenario": scenario, "rows": rows})
-    md = _table_md(rows, scenario)
+    survived = {}
+    if variants > 0:
+        eps = [EpisodeConfig(world=scenario.variant(k).world(), cmd=(0.0, 0.0, 0.0), duration=scenario.duration,
+                             seed=k) for k in range(1, variants + 1)]
+        for name, (ctl, rd, est) in zip(controllers, parsed):
+            rs = run_episodes(eps, controller=ctl, record=False, policy=policy, rd=rd, estimator=est,
+                              rd_checkpoint=rd_checkpoint)
+            survived[name] = {"success": [r["summary"]["success"] for r in rs],
+                              "success_strict": [r["summary"]["success_strict"] for r in rs],
+                              "push_force": [float(np.linalg.norm(e.world.pushes[0].force)) for e in eps]}
+    write_json(os.path.join(out, "robustness.json"), {"scenario": scenario, "rows": rows, "variants": survived})
+    md = _table_md(rows, scenario) + _variants_md(survived)
     with open(os.path.join(out, "table2.md"), "w") as f:
         f.write(md)
     plot_fig3(traces, scenario, os.path.join(out, "fig3.png"))
@@ -188,6 +213,25 @@ def _drift(tr, a, b):
 
 def _f(v, nd=3):
     return "-" if v is None else f"{v:.{nd}f}"
+
+
+def variants_of(controllers) -> list:
+    """(controller, rd, estimator) of each "controller[:rd[:estimator]]" name."""
+    from resloco.experiments.evaluate import parse_variant
+
+    return [parse_variant(c) for c in controllers]
+
+
+def _variants_md(survived: dict) -> str:
+    if not survived:
+        return ""
+    n = len(next(iter(survived.values()))["success"])
+    lines = ["", f"{n} seeded variants of the push sequence (order shuffled, magnitude x U[0.8, 1.2]): "
+             "survived (strict: no shin contact either).", "", "| controller | survived | strict |",
+             "| --- | --- | --- |"]
+    for name, v in survived.items():
+        lines.append(f"| {name} | {sum(v['success'])} / {n} | {sum(v['success_strict'])} / {n} |")
+    return "\n".join(lines) + "\n"
 
 
 def _table_md(rows: dict, sc: RobustnessScenario) -> str:

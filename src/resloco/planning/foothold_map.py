@@ -31,9 +31,8 @@ class FootholdMapConfig:
     """Spacing of the candidate points (m)."""
     relief_radius: float = 0.04
     """Half-width of the neighbourhood whose relief is checked (m), rounded to heightfield vertices (one
-    vertex either side at the default 4 cm spacing). Twice that moved the feet off gentle slopes too,
-    and rough ground at 1 m/s fell more often (res-dyn, Table III's command on h_env 0.1 m: 20 % of 10
-    seeds held, against 80 %)."""
+    vertex either side at the default 4 cm spacing). Two vertices also move feet off gentle slopes,
+    which costs balance on rough ground (README, "Footholds on a height map")."""
     max_relief: float = 0.02
     """Largest relief (m) of a safe foothold's neighbourhood."""
 
