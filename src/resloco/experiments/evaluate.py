@@ -116,6 +116,52 @@ def paired_comparisons(result: dict) -> dict:
     return out
 
 
+def variant_stats(summaries: list[dict], vx: np.ndarray) -> dict:
+    """One variant's figures from its episode summaries; vx (n,) the commanded |v_x| of each episode."""
+    ev = [s["rms_vel_error"] for s in summaries if s["rms_vel_error"] is not None]
+    ev_ok = [s["rms_vel_error"] for s in summaries if s["success"] and s["rms_vel_error"] is not None]
+    ok = np.array([s["success"] for s in summaries])
+    bands = {f"{lo:g}-{hi:g}": (vx >= lo) & (vx < hi) for lo, hi in SPEED_BANDS}
+    return {"success_rate": float(ok.mean()),
+            "success_rate_strict": float(np.mean([s["success_strict"] for s in summaries])),
+            "rms_vel_error_mean": float(np.mean(ev)) if ev else None,
+            "rms_vel_error_median": float(np.median(ev)) if ev else None,
+            "rms_vel_error_success_mean": float(np.mean(ev_ok)) if ev_ok else None,
+            "success_by_abs_vx": {k: (float(ok[m].mean()) if m.any() else None) for k, m in bands.items()},
+            "episodes": summaries}
+
+
+def eval_markdown(result: dict, paired: dict, vx: np.ndarray, head: str) -> str:
+    """The eval.md tables: success (strict beside the fall rule), RMS velocity error (all episodes up to
+    the fall, and the successful ones only, as in the paper's cells), per speed band, paired tests."""
+    f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+    pct = lambda v: "-" if v is None else f"{100 * v:.0f} %"  # noqa: E731
+    names = list(result)
+    lines = [head, "", "Success: no trunk, hip or thigh contact, no tilt over 1 rad, no collapse; strict: no "
+             "shin contact either. RMS velocity error over each episode up to its fall, and over the "
+             "successful episodes only (the paper's cells).", "",
+             "| controller | success (strict) | success | mean rms_vel_error, successful | mean rms_vel_error "
+             "| median rms_vel_error |", "| --- | --- | --- | --- | --- | --- |"]
+    for name, r in result.items():
+        strict = r.get("success_rate_strict")
+        lines.append(f"| {name} | {'-' if strict is None else f'{100 * strict:.1f} %'} | "
+                     f"{100 * r['success_rate']:.1f} % | {f(r.get('rms_vel_error_success_mean'))} | "
+                     f"{f(r['rms_vel_error_mean'])} | {f(r['rms_vel_error_median'])} |")
+    counts = [int(((vx >= lo) & (vx < hi)).sum()) for lo, hi in SPEED_BANDS]
+    heads = [f"\\|v_x\\| {lo:g}-{hi:g} m/s ({c})".replace("-inf", "+") for (lo, hi), c in zip(SPEED_BANDS, counts)]
+    lines += ["", "Success by commanded |v_x| (episodes in each band in brackets):", "",
+              "| controller | " + " | ".join(heads) + " |", "| --- |" + " --- |" * len(heads)]
+    for name, r in result.items():
+        lines.append(f"| {name} | " + " | ".join(pct(v) for v in r["success_by_abs_vx"].values()) + " |")
+    if paired:
+        lines += ["", "Paired on the same episodes, each variant against the first (episodes only it survived, "
+                  "only the first survived; two-sided exact sign test on those):", "",
+                  f"| variant | only it | only {names[0]} | p |", "| --- | --- | --- | --- |"]
+        for name, c in paired.items():
+            lines.append(f"| {name} | {c['only_this']} | {c['only_first']} | {c['p_sign_test']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
 def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-all"), out: str = "runs/eval", seed: int = 1000,
              n: int = 200, batch: int = 50, policy: str | None = None, rd_checkpoint: str | None = None,
              jobs: int = 1, duration: float = 10.0, cmd_ramp: float = EVAL_CMD_RAMP,
@@ -140,42 +186,14 @@ def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-all"), out: str = "runs
             parts = list(pool.map(_run_batch, tasks))
     per_variant = len(range(0, n, batch))
     vx = np.array([abs(e.cmd[0]) for e in eps])
-    bands = {f"{lo:g}-{hi:g}": (vx >= lo) & (vx < hi) for lo, hi in SPEED_BANDS}
-    result = {}
-    for k, spec in enumerate(controllers):
-        summaries = [s for part in parts[k * per_variant:(k + 1) * per_variant] for s in part]
-        ev = [s["rms_vel_error"] for s in summaries if s["rms_vel_error"] is not None]
-        ok = np.array([s["success"] for s in summaries])
-        by_band = {k: (float(ok[m].mean()) if m.any() else None) for k, m in bands.items()}
-        result[spec] = {"success_rate": float(ok.mean()),
-                        "rms_vel_error_mean": float(np.mean(ev)) if ev else None,
-                        "rms_vel_error_median": float(np.median(ev)) if ev else None,
-                        "success_by_abs_vx": by_band,
-                        "episodes": summaries}
+    result = {spec: variant_stats([s for part in parts[k * per_variant:(k + 1) * per_variant] for s in part], vx)
+              for k, spec in enumerate(controllers)}
     paired = paired_comparisons(result)
     write_json(os.path.join(out, "eval.json"), {**result, "_paired": paired} if paired else result)
-    f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
-    pct = lambda v: "-" if v is None else f"{100 * v:.0f} %"  # noqa: E731
-    counts = [int(m.sum()) for m in bands.values()]
-    lines = [f"Held-out set: {n} episodes (seed {seed}) of {duration:g} s drawn from Table I, "
-             f"commands ramped in over {cmd_ramp:g} s"
-             + (", with the training env's pushes and payload positions." if disturbances == "train" else "."), "",
-             "| controller | success rate | mean rms_vel_error | median rms_vel_error |", "| --- | --- | --- | --- |"]
-    for name, r in result.items():
-        lines.append(f"| {name} | {100 * r['success_rate']:.1f} % | {f(r['rms_vel_error_mean'])} | "
-                     f"{f(r['rms_vel_error_median'])} |")
-    heads = [f"\\|v_x\\| {lo:g}-{hi:g} m/s ({c})".replace("-inf", "+") for (lo, hi), c in zip(SPEED_BANDS, counts)]
-    lines += ["", "Success by commanded |v_x| (episodes in each band in brackets):", "",
-              "| controller | " + " | ".join(heads) + " |", "| --- |" + " --- |" * len(heads)]
-    for name, r in result.items():
-        lines.append(f"| {name} | " + " | ".join(pct(v) for v in r["success_by_abs_vx"].values()) + " |")
-    if paired:
-        lines += ["", "Paired on the same episodes, each variant against the first (episodes only it survived, "
-                  "only the first survived; two-sided exact sign test on those):", "",
-                  f"| variant | only it | only {controllers[0]} | p |", "| --- | --- | --- | --- |"]
-        for name, c in paired.items():
-            lines.append(f"| {name} | {c['only_this']} | {c['only_first']} | {c['p_sign_test']:.3f} |")
-    md = "\n".join(lines) + "\n"
+    head = (f"Held-out set: {n} episodes (seed {seed}) of {duration:g} s drawn from Table I, "
+            f"commands ramped in over {cmd_ramp:g} s"
+            + (", with the training env's pushes and payload positions." if disturbances == "train" else "."))
+    md = eval_markdown(result, paired, vx, head)
     with open(os.path.join(out, "eval.md"), "w") as fh:
         fh.write(md)
     if verbose:

@@ -1,14 +1,15 @@
-"""Heuristic footstep planner (Raibert + capture-point feedback, Pratt 2006; Di Carlo et al. 2018).
+"""Heuristic footstep planner (neutral point + capture-point feedback, Pratt 2006; Di Carlo et al. 2018).
 
 Touchdown position of a swing leg, world frame (``_w``), for a leg touching down in ``t_left`` s:
 
     p_td = p_base + v_des·t_left + R_z(ψ + ω_z*·T_st/2) · p_hip,h
-           + v·T_st/2 + k_cp·(v − v_des) + (z/2g)·(v × ω_des) + δp_res
+           + v·τ + k_cp·(v − v_des) + (z/2g)·(v × ω_des) + δp_res
 
-(the oscillating lateral part of v·T_st/2 damped, see ``raibert_lateral``)
-
-with v and v_des in the yaw-aligned frame rotated to world, the last cross term the centrifugal
-correction for turning. The feedback part (everything after the hip term) is clipped to ±``max_offset``.
+with τ = tanh(ω T_st/2)/ω, ω = √(g/z), the neutral point of the linear inverted pendulum (Raibert's
+τ = T_st/2 with ``lip_neutral=False``; optionally the oscillating lateral part damped, see
+``raibert_lateral``), v and v_des in the yaw-aligned frame rotated to world, and the last cross term the
+centrifugal correction for turning. The feedback part (everything after the hip term) is clipped to
+±``max_offset``.
 """
 
 from __future__ import annotations
@@ -31,13 +32,14 @@ class FootstepConfig:
     k_cp_lateral: float = 0.03
     """Capture-point gain on the lateral (v − v_des) (s)."""
     raibert_lateral: float = 1.0
-    """Lateral Raibert term T_st/2·(v̄_y + c·(v_y − v̄_y)), v̄_y the velocity averaged over about a gait
-    cycle: the full term on the oscillation (c = 1) answers the trot's own sway and sustains it, which
-    costs most at speed; the mean (a drift, or lateral walking) keeps the full term."""
+    """Factor c of the lateral neutral-point term τ·(v̄_y + c·(v_y − v̄_y)), v̄_y the velocity averaged
+    over about a gait cycle: c < 1 damps the term on the trot's sway about the mean. With Raibert's τ
+    the full term sustained the sway (c = 0.6 was used); the pendulum's τ needs no damping (c = 1)."""
     max_offset: float = 0.3
     """Clip of the horizontal heuristic offset from the hip (m)."""
     hip_width_extra: float = -0.02
-    """Extra lateral offset of the nominal foothold beyond the thigh joint (m)."""
+    """Extra lateral offset of the nominal foothold beyond the thigh joint (m); negative is narrower (a
+    narrower diagonal support line sways less)."""
     lip_neutral: bool = True
     """Neutral-point term from the linear inverted pendulum: v·tanh(ω T_st/2)/ω, ω = √(g/z) (the CoM
     crosses the support line at mid-stance), instead of Raibert's v·T_st/2."""
