@@ -82,3 +82,16 @@ def test_walk_over_blocks_without_shin_contact():
         s, tr = res["summary"], res["trace"]
         assert s["success_strict"], s
         assert tr["p"][-1, 0] > 2.0  # it walked across several blocks
+
+
+def test_map_offset_aligns_the_map_with_a_drifted_estimate():
+    """With the state estimate off by d (true = estimate + d), footholds planned in the estimate's frame
+    come out exactly as the true-frame selection shifted back by d: the map stays under the robot."""
+    cfg = FootholdMapConfig()
+    d = np.array([[0.07, -0.05, 0.02]])
+    xy = _edge_point(STEPPED)
+    true = np.zeros((1, 4, 3))
+    true[0, :, :2] = xy + np.array([[0.0, 0.0], [0.1, 0.3], [-0.3, 0.5], [0.2, -0.2]])
+    want = select_footholds([STEPPED], true, cfg) - d[:, None, :]
+    got = select_footholds([STEPPED], true - d[:, None, :], cfg, map_offset=d)
+    np.testing.assert_allclose(got, want, atol=1e-12)

@@ -126,6 +126,10 @@ class Controller:
         self.terrains: list | None = None
         """Per env, the :class:`~resloco.sim.terrain.TerrainConfig` whose heightfield is the height map
         (set by the episode runner and the training env), or None."""
+        self.map_offset: np.ndarray | None = None
+        """(N, 3) position of the controller's state frame in the terrain's (true minus estimated position;
+        None: the state is the truth), so that the height map is aligned with the robot as a robot-centric
+        map would be."""
 
     # ------------------------------------------------------------------ residual interface
     def set_footstep_residual(self, dp_h: np.ndarray | None = None, dphi: np.ndarray | None = None) -> None:
@@ -249,7 +253,7 @@ class Controller:
         self.foothold_w = self.heuristic_w + dp_w
         self.foothold_w[..., 2] = self.heuristic_w[..., 2]
         if cfg.foothold_map is not None and self.terrains is not None:
-            self.foothold_w = select_footholds(self.terrains, self.foothold_w, cfg.foothold_map)
+            self.foothold_w = select_footholds(self.terrains, self.foothold_w, cfg.foothold_map, self.map_offset)
         contact = gait.contact_plan(H, cfg.mpc.dt)
         lever = np.where(gait.stance[..., None], feet_w, self.foothold_w)
         # desired position: integrates the command, held within max_position_error of the robot

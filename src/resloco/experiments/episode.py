@@ -158,6 +158,8 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
             else:
                 pol.obs.push(st.q, st.qd)
             ctl.set_footstep_residual(*scale_action(pol.action(pol.obs.build(cmd, st, ctl, sim.tau))))
+        if est.kf is not None and k % ctl.cfg.decimation == 0:
+            ctl.map_offset = est.truth().p_w - st.p_w  # the height map is robot-centric: aligned with the estimate
         tau = ctl.step(st, cmd)
         sim.step(tau, active=alive)
         if k % RECORD_EVERY == 0:

@@ -66,15 +66,22 @@ def relief_grid(terrain: TerrainConfig, radius: float) -> np.ndarray:
         np.float32)
 
 
-def select_footholds(terrains, footholds_w: np.ndarray, cfg: FootholdMapConfig = FootholdMapConfig()) -> np.ndarray:
+def select_footholds(terrains, footholds_w: np.ndarray, cfg: FootholdMapConfig = FootholdMapConfig(),
+                     map_offset: np.ndarray | None = None) -> np.ndarray:
     """Footholds (N, 4, 3) moved to flat ground and set on it; ``terrains`` (N,) TerrainConfig or None.
-    Envs on flat ground (or with no terrain) are returned unchanged."""
+    Envs on flat ground (or with no terrain) are returned unchanged.
+
+    ``map_offset`` (N, 3): where the controller's frame sits in the terrain's, p_terrain = p + offset. A
+    robot's height map is built around the robot, in the frame of its own state estimate; with an
+    estimator that drifts, the offset is the estimate's error (true minus estimated position), so the map
+    stays aligned with the ground under the robot."""
     out = np.array(footholds_w, dtype=float, copy=True)
     envs = [i for i, tc in enumerate(terrains) if tc is not None and not tc.is_flat]
     if not envs:
         return out
+    off = np.zeros((len(envs), 3)) if map_offset is None else np.asarray(map_offset, dtype=float)[envs]
     offsets = _offsets(cfg)
-    xy = out[envs, :, None, :2] + offsets[None, None]  # (E, 4, M, 2)
+    xy = out[envs, :, None, :2] + off[:, None, None, :2] + offsets[None, None]  # (E, 4, M, 2), terrain frame
     size = np.array([terrains[i].size for i in envs])[:, None, None]
     spacing = np.array([terrains[i].spacing for i in envs])[:, None, None]
     last = np.array([terrains[i].n - 1 for i in envs])[:, None, None]
@@ -85,11 +92,11 @@ def select_footholds(terrains, footholds_w: np.ndarray, cfg: FootholdMapConfig =
         ok[e] = relief_grid(terrains[i], cfg.relief_radius)[row[e], col[e]] <= cfg.max_relief
     pick = np.where(ok.any(axis=2), ok.argmax(axis=2), 0)  # the nearest flat point, else stay
     chosen = np.take_along_axis(xy, pick[..., None, None], axis=2)[:, :, 0]  # (E, 4, 2)
-    out[envs, :, :2] = chosen
+    out[envs, :, :2] = chosen - off[:, None, :2]
     r = go1.FOOT_RADIUS
     for e, i in enumerate(envs):
         h = terrains[i].height_at_point
-        out[i, :, 2] = [h(x, y) + r for x, y in chosen[e].tolist()]
+        out[i, :, 2] = [h(x, y) + r - off[e, 2] for x, y in chosen[e].tolist()]
     return out
 
 
