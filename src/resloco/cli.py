@@ -53,6 +53,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--estimator", default="ground-truth", help="ground-truth | kf")
     r.add_argument("--t-stance", default="0.3", help="trot stance time (s); the paper's gait is 0.3 / 0.3")
     r.add_argument("--t-swing", default="0.3", help="trot swing time (s)")
+    r.add_argument("--blind-footholds", action="store_true",
+                   help="footholds at each leg's previous touchdown height, not chosen on the terrain's height map")
     r.add_argument("--out", default="runs/run")
     r.add_argument("--video", action="store_true")
 
@@ -219,7 +221,8 @@ def cmd_run(a) -> int:
 
     c0 = ControllerConfig()
     ctrl = replace(c0, gait=replace(c0.gait, t_stance=_positive(a.t_stance, "--t-stance"),
-                                    t_swing=_positive(a.t_swing, "--t-swing")))
+                                    t_swing=_positive(a.t_swing, "--t-swing")),
+                   foothold_map=None if a.blind_footholds else c0.foothold_map)
     res = run_episodes([ep], controller=a.controller, estimator=a.estimator, progress=sys.stderr.isatty(),
                        ctrl_cfg=ctrl,
                        rd=a.rd, rd_source=a.rd_source, policy=a.policy, rd_checkpoint=a.rd_checkpoint)[0]
