@@ -241,9 +241,11 @@ def _table_md(rows: dict, sc: RobustnessScenario) -> str:
              "", "| controller | A normal | B payload | C disturbance | paper A / B / C | pitch RMS B "
              "| height err B (m) "
              "| drift B (m/s) |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    d = RobustnessScenario()
+    papers = sc.payload_mass == d.payload_mass and sc.push_force == d.push_force  # the paper's scenario only
     for name, r in rows.items():
         p = r["phases"]
-        paper = " / ".join(PAPER_TABLE_II.get(name, ("-", "-", "-")))
+        paper = " / ".join(PAPER_TABLE_II.get(name, ("-", "-", "-"))) if papers else "-"
         lines.append(f"| {name} | {p['A']} | {p['B']} | {p['C']} | {paper} | {_f(r['pitch_rms_B'], 4)} | "
                      f"{_f(r['height_err_B'])} | {_f(r['drift_B'])} |")
     return "\n".join(lines) + "\n"
