@@ -22,6 +22,8 @@ mkdir -p runs
 python -c "from resloco.residual.footstep import write_constant_policy as w; w('runs/const_phase05.pt', 0.5)"
 resloco eval --controllers res-all --policy runs/const_phase05.pt --episodes 200 --jobs 2 --out results/eval200_const_phase
 resloco experiment robustness --controllers res-all --policy runs/const_phase05.pt --out results/robustness_const_phase
+# the best constant policy on the validation episodes: the reference a trained π_RF must beat
+python benchmarks/constant_phase_sweep.py --episodes 100 > results/constant_phase_sweep.md
 if [ -d runs/rd_dataset_v67 ]; then python benchmarks/rd_r2_split.py runs/rd_dataset_v67 checkpoints/res_dynamics/checkpoint.pt; fi
 python benchmarks/speed_probe.py > results/speed_probe.txt
 resloco bench --json benchmarks/bench.json
