@@ -77,3 +77,37 @@ def test_new_commands_reject_bad_input_in_one_line(argv, needle, capsys, tmp_pat
     assert code == 2, err
     assert len(err.splitlines()) == 1 and "Traceback" not in err
     assert needle in err
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["run", "--friction", "inf"], "friction inf"),
+        (["run", "--push", "1,1e9,0,0,0.1"], "push force"),
+        (["run", "--push", "1,nan,0,0,0.1"], "push force"),
+        (["run", "--controller", "res-all", "--policy", "{bad}"], "is not a resloco checkpoint"),
+        (["run", "--controller", "res-all", "--policy", "{wrong}"], "'actor_state_dict'"),
+        (["run", "--controller", "res-dyn", "--rd", "learned", "--rd-checkpoint", "{bad}"],
+         "is not a resloco checkpoint"),
+    ],
+)
+def test_bad_values_and_files_get_one_line_errors(argv, needle, capsys, tmp_path):
+    import torch
+
+    (tmp_path / "bad.pt").write_text("not a checkpoint")
+    torch.save({"something": 1}, tmp_path / "wrong.pt")
+    argv = [a.format(bad=tmp_path / "bad.pt", wrong=tmp_path / "wrong.pt") for a in argv]
+    code = main([*argv, "--duration", "0.05", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2, err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert needle in err
+
+
+def test_an_output_that_cannot_be_written_is_a_one_line_error(capsys, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    code = main(["run", "--duration", "0.05", "--out", str(blocker / "sub")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2, err
+    assert len(err.splitlines()) == 1 and str(blocker) in err

@@ -415,6 +415,10 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"resloco {a.command}: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # an output that cannot be written, an input that cannot be read
+        where = f": {e.filename}" if e.filename else ""
+        print(f"resloco {a.command}: error: {e.strerror or e}{where}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -56,13 +56,12 @@ class PolicyFootstepResidual:
     """π_RF from a ``resloco train`` checkpoint (rsl_rl actor: empirical normaliser + MLP, deterministic)."""
 
     def __init__(self, checkpoint: str, num_envs: int, hidden_dims=(256, 128)):
-        import os
-
         import torch
 
-        if not os.path.exists(checkpoint):
-            raise ValueError(f"policy checkpoint {checkpoint!r} does not exist; train one with `resloco train`")
-        sd = torch.load(checkpoint, weights_only=False, map_location="cpu")["actor_state_dict"]
+        from resloco.checkpoints import load_checkpoint
+
+        sd = load_checkpoint(checkpoint, "policy checkpoint", ("actor_state_dict",),
+                             "train one with `resloco train`")["actor_state_dict"]
         layers, dims = [], [NUM_OBS, *hidden_dims]
         for i in range(len(hidden_dims)):
             layers += [torch.nn.Linear(dims[i], dims[i + 1]), torch.nn.LeakyReLU()]

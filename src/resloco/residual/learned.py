@@ -18,8 +18,6 @@ exported ONNX graph takes raw units.
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
 OBS_RD_DIM = 57
@@ -97,11 +95,10 @@ def make_net(history: int, hidden_dims=(256, 128)):
 
 def load_net(path: str):
     """(net, meta) from a ``resloco fit-rd`` checkpoint."""
-    import torch
+    from resloco.checkpoints import load_checkpoint
 
-    if not os.path.exists(path):
-        raise ValueError(f"residual-dynamics checkpoint {path!r} does not exist; train one with `resloco fit-rd`")
-    ck = torch.load(path, weights_only=False, map_location="cpu")
+    ck = load_checkpoint(path, "residual-dynamics checkpoint", ("state_dict", "history", "hidden_dims"),
+                         "train one with `resloco fit-rd`")
     width = int(ck.get("obs_rd_dim", ck["state_dict"]["in_mean"].numel() // (int(ck["history"]) + 1)))
     if width != OBS_RD_DIM:
         raise ValueError(f"residual-dynamics checkpoint {path!r} takes {width}-wide o_RD frames; this version "

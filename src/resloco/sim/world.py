@@ -17,6 +17,11 @@ import numpy as np
 from resloco.robots import go1
 from resloco.sim.terrain import TerrainConfig
 
+MAX_FRICTION = 5.0
+"""Largest ground friction coefficient accepted (Table I draws from [0.4, 1.0])."""
+MAX_PUSH_FORCE = 2000.0
+"""Largest push magnitude accepted (N); the paper's pushes are 60 N, a Go1 weighs 125 N."""
+
 
 @dataclass(frozen=True)
 class Push:
@@ -27,9 +32,13 @@ class Push:
     duration: float
 
     def __post_init__(self):
-        if self.time < 0 or self.duration <= 0:
+        if not (np.isfinite(self.time) and np.isfinite(self.duration)) or self.time < 0 or self.duration <= 0:
             raise ValueError(f"push needs time >= 0 and duration > 0, got time={self.time}, "
                              f"duration={self.duration}")
+        f = np.asarray(self.force, dtype=float)
+        if f.shape != (3,) or not np.all(np.isfinite(f)) or np.linalg.norm(f) > MAX_PUSH_FORCE:
+            raise ValueError(f"push force {self.force} out of range; allowed: 3 finite components, magnitude "
+                             f"at most {MAX_PUSH_FORCE:g} N")
 
     @classmethod
     def parse(cls, text: str) -> Push:
@@ -67,8 +76,8 @@ class WorldConfig:
     assumes a still stance foot; at 100 they slide at 0.016 m/s, for the same simulation time."""
 
     def __post_init__(self):
-        if self.friction <= 0:
-            raise ValueError(f"friction {self.friction} must be > 0")
+        if not 0 < self.friction <= MAX_FRICTION:
+            raise ValueError(f"friction {self.friction} out of range; allowed: 0 < friction <= {MAX_FRICTION:g}")
         if not -4.0 <= self.payload_mass <= 50.0:
             raise ValueError(f"payload mass {self.payload_mass} kg out of range; allowed: -4 to 50 kg")
         if self.payload_at < 0:
