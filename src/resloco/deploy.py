@@ -78,12 +78,12 @@ class OnnxModule:
 
         if not os.path.exists(path):
             raise ValueError(f"ONNX file {path!r} does not exist; write it with `resloco export`")
-        self.session = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
-        self.input = self.session.get_inputs()[0].name
-        self.outputs = [o.name for o in self.session.get_outputs()]
+        self._ort = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
+        self.input = self._ort.get_inputs()[0].name
+        self.outputs = [o.name for o in self._ort.get_outputs()]
 
     def __call__(self, x: np.ndarray) -> tuple[np.ndarray, ...]:
-        return tuple(self.session.run(None, {self.input: np.asarray(x, dtype=np.float32)}))
+        return tuple(self._ort.run(None, {self.input: np.asarray(x, dtype=np.float32)}))
 
 
 def parity(paths: dict[str, str], policy: str | None = None, rd: str | None = None, n: int = 256,
