@@ -57,14 +57,6 @@ def friction_episodes(n: int, duration: float, seed: int = 0) -> list[EpisodeCon
     return eps
 
 
-def payload_drift(tr: dict, t0: float) -> float | None:
-    """Mean planar speed of the trunk (m/s) from t0 to the end of the trace."""
-    sel = np.flatnonzero(tr["t"] >= t0)
-    if sel.size < 2:
-        return None
-    return float(np.linalg.norm(tr["p"][sel[-1], :2] - tr["p"][sel[0], :2]) / (tr["t"][sel[-1]] - tr["t"][sel[0]]))
-
-
 def _sweep(cmds, duration, ctrl_cfg=None):
     kw = {} if ctrl_cfg is None else {"ctrl_cfg": ctrl_cfg}
     eps = [EpisodeConfig(cmd=c, duration=duration) for c in cmds]
@@ -75,7 +67,7 @@ def nominal_experiment(out: str = "runs/nominal", duration: float = 10.0, seeds:
     from dataclasses import replace
 
     from resloco.control.controller import ControllerConfig
-    from resloco.experiments.robustness import RobustnessScenario
+    from resloco.experiments.robustness import RobustnessScenario, planar_drift
 
     os.makedirs(out, exist_ok=True)
     report: dict = {"commands": _sweep(COMMANDS, duration), "combined": _sweep(COMBINED, duration)}
@@ -98,7 +90,7 @@ def nominal_experiment(out: str = "runs/nominal", duration: float = 10.0, seeds:
     for ctl in ("vanilla-mpc", "res-dyn"):
         r = run_episodes([EpisodeConfig(world=pay, cmd=(0, 0, 0), duration=duration)], controller=ctl)[0]
         s = r["summary"]
-        s["drift"] = None if s["fall_time"] is not None else payload_drift(r["trace"], sc.t_payload + 0.5)
+        s["drift"] = None if s["fall_time"] is not None else planar_drift(r["trace"], sc.t_payload + 0.5)
         report["payload"][ctl] = s
     write_json(os.path.join(out, "nominal.json"), report)
     report["duration"] = duration

@@ -104,7 +104,7 @@ def robustness_experiment(out: str = "runs/robustness", controllers=None,
         rows[name] = {"phases": phase_table(tr, s, scenario), "summary": s,
                       "pitch_rms_B": _rms(tr, "rpy", 1, *scenario.phases()["B"]),
                       "height_err_B": _height_err(tr, *scenario.phases()["B"]),
-                      "drift_B": _drift(tr, *scenario.phases()["B"])}
+                      "drift_B": planar_drift(tr, *scenario.phases()["B"])}
         traces[name] = tr
         np.savez_compressed(os.path.join(out, f"trace_{name.replace(':', '_')}.npz"), **tr)
     survived = {}
@@ -204,7 +204,8 @@ def _height_err(tr, a, b):
     return float(np.mean(tr["p"][sel, 2]) - go1.NOMINAL_HEIGHT) if sel.any() else None
 
 
-def _drift(tr, a, b):
+def planar_drift(tr, a, b=float("inf")):
+    """Mean planar speed of the trunk (m/s) over [a, b) of a trace: displacement over time."""
     sel = np.flatnonzero((tr["t"] >= a) & (tr["t"] < b))
     if sel.size < 2:
         return None
