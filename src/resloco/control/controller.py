@@ -58,7 +58,8 @@ class ControllerConfig:
     kp_swing: tuple[float, float, float] = (1500.0, 1500.0, 1500.0)
     """Cartesian swing stiffness (N/m), trunk frame. A foot that lags its swing curve lands short and
     its stance sweeps into the knee limit; at 800 N/m, 20 N s/m, combined commands near 1 m/s (v_x with
-    some v_y) fell in 22 % of clean episodes, at 1500, 40 in none (README, "Nominal controller")."""
+    some v_y) fell in 22 % of clean episodes, at 1500, 40 in none (measured on an earlier version of
+    this controller)."""
     kd_swing: tuple[float, float, float] = (40.0, 40.0, 40.0)
     """Cartesian swing damping (N s/m)."""
     dt: float = 0.001
@@ -76,7 +77,8 @@ class ControllerConfig:
     settle_kp: float = 60.0
     """While settling after a reset, a joint PD towards the home posture is added to the MPC's stance
     torques (Nm/rad): force control alone lets the legs splay while a tilted or dropped robot lands
-    (without it 3 of 18 tilted/dropped starts walked off, with it 18; README, "Nominal controller")."""
+    (without it 3 of 18 tilted/dropped starts walked off, with it 18; measured on an earlier version of
+    this controller)."""
     settle_kd: float = 2.0
     """Joint damping of the settling PD (Nm s/rad)."""
     phase_residual_in_planner: bool = True

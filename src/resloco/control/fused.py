@@ -4,7 +4,7 @@ Why: :class:`~resloco.control.controller.Controller` is vectorised numpy over th
 every 1 kHz tick runs the leg control for all worlds and then steps every world once. Each ``mj_step``
 then finds its world's model and data (about 100-200 kB) evicted by the 49 others and by numpy's own
 temporaries: inside training a step cost 87 µs against 45 µs this way (``benchmarks/leg_loop_probe.py``
-and ``resloco bench train``; README, "Training throughput"). The nine ticks between two MPC solves need
+and ``resloco bench train``; docs/performance.md). The nine ticks between two MPC solves need
 nothing from the other worlds, so :class:`FusedLegLoop` runs them world by world inside one compiled
 call: for each world, the MPC tick's ``mj_step`` and then nine times (leg control, ``mj_step``), with
 ``mj_step`` called straight into MuJoCo's C library on the world's own ``mjModel`` / ``mjData``. The

@@ -32,7 +32,7 @@ class FootholdMapConfig:
     relief_radius: float = 0.04
     """Half-width of the neighbourhood whose relief is checked (m), rounded to heightfield vertices (one
     vertex either side at the default 4 cm spacing). Two vertices also move feet off gentle slopes,
-    which costs balance on rough ground (README, "Footholds on a height map")."""
+    which costs balance on rough ground (docs/design.md, "Footholds on a height map")."""
     max_relief: float = 0.02
     """Largest relief (m) of a safe foothold's neighbourhood."""
 

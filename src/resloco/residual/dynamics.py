@@ -32,7 +32,7 @@ F_c = 10 Hz. In our MuJoCo Go1 the legs are 60 % of the mass and the single rigi
 the trunk's angular acceleration (correlation 0.2-0.4 between ω̇ and I⁻¹τ while trotting): the ω̇ residual
 is a gait-periodic 14 rad/s² (RMS) leg-swing reaction that a 10 Hz filter passes, and feeding it back
 made res-dyn fall in 72 % of clean combined-command episodes that vanilla-mpc walks. At 3 Hz it walks
-all of them and still holds the 6 kg head payload (README, "Residual dynamics"). ``None`` uses F_c."""
+all of them and still holds the 6 kg head payload (docs/design.md, "Residual dynamics: 3 Hz"). ``None`` uses F_c."""
 
 
 def iir_coefficient(fc: float, fs: float) -> float:

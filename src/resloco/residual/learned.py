@@ -10,7 +10,7 @@ where f̂_{k−1} is the module's own previous output at deployment (the analyti
 a_b the IMU's accelerometer (specific force, trunk frame) low-passed at ``ACC_CUTOFF`` = 10 Hz at 1 kHz, the
 label's own filter. The accelerometer is our addition to the paper's o_RD ∈ R⁵⁴: without it the linear
 rows of f̂ (an acceleration) are only inferable from joint torques and their history, and the closed-loop
-held-out R² of v̇ stayed at 0.72-0.75 (README, "Learned residual dynamics").
+held-out R² of v̇ stayed at 0.72-0.75 (docs/design.md).
 Output: f̂_k ∈ R¹² in the units of the SRBM state derivative [ṗ, φ̇, v̇ (m/s²), ω̇ (rad/s²)]. The network is
 the π_RF shape ([256, 128] LeakyReLU); input and output standardisation are buffers of the module, so the
 exported ONNX graph takes raw units.
