@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from resloco.learn.env import NUM_ACTIONS, NUM_OBS, EnvConfig, ResidualFootstepEnv
+from resloco.learn.env import NUM_ACTIONS, NUM_OBS, NUM_PRIVILEGED, EnvConfig, ResidualFootstepEnv
 from resloco.learn.train import CurriculumConfig, PPOConfig, TrainConfig, train
 from resloco.sim.randomize import RandomizationRanges
 
@@ -125,12 +125,12 @@ def test_async_rollout_in_worker_processes_is_consistent():
     env = ParallelEnv(cfg.env, workers=2)
     try:
         runner = OnPolicyRunner(env, cfg.ppo.rsl_rl(), log_dir=None, device="cpu")
-        obs0 = env.get_observations()["policy"].numpy()
+        obs0 = env.get_observations()["critic"].numpy()
         r = env.rollout(runner.alg.actor, runner.alg.critic, 6)
-        assert r["obs"].shape == (6, 4, NUM_OBS) and r["actions"].shape == (6, 4, NUM_ACTIONS)
+        assert r["obs"].shape == (6, 4, NUM_OBS + NUM_PRIVILEGED) and r["actions"].shape == (6, 4, NUM_ACTIONS)
         assert r["values"].shape == (6, 4, 1) and r["log_prob"].shape == (6, 4)
         np.testing.assert_array_equal(r["obs"][0], obs0)  # the rollout starts where the env was
-        np.testing.assert_array_equal(env.get_observations()["policy"].numpy(), r["last_obs"])
+        np.testing.assert_array_equal(env.get_observations()["critic"].numpy(), r["last_obs"])
         assert np.isfinite(r["obs"]).all() and np.isfinite(r["rewards"]).all()
         mean, std = r["dist"]
         lp = torch.distributions.Normal(torch.from_numpy(mean), torch.from_numpy(std)).log_prob(

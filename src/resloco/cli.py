@@ -118,18 +118,23 @@ def _parser() -> argparse.ArgumentParser:
                         "default) | numpy (the batched numpy loop, which the shipped checkpoint was trained on)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--save-every", type=int, default=5)
-    t.add_argument("--randomize-mpc-weights", action="store_true")
+    t.add_argument("--randomize-mpc-weights", action=argparse.BooleanOptionalAction, default=True,
+                   help="draw the MPC's cost weights per episode (w_p, w_phi in [10, 30], w_v, w_omega in "
+                        "[0.1, 0.3]) and apply them to that episode's MPC (default: on, the paper's model)")
     t.add_argument("--resume", action="store_true")
-    t.add_argument("--init-std", type=float, default=0.05, help="initial action noise of the policy")
+    t.add_argument("--init-std", type=float, default=None,
+                   help="initial noise of the twelve foothold actions (default: PPOConfig's, 0.15)")
     t.add_argument("--phase-std", type=float, default=None,
-                   help="noise of the four phase actions (fresh run: default 0.3; --resume: reset it to this)")
+                   help="noise of the four phase actions (fresh run: default PPOConfig's, 0.5; --resume: reset "
+                        "it to this)")
     t.add_argument("--phase-bias", type=float, default=0.0,
                    help="mean of the four phase actions (fresh run: their initial value; --resume: added to the "
                         "loaded policy's, then --critic-warmup critic-only iterations)")
     t.add_argument("--reset-head", action="store_true",
                    help="with --resume: re-initialise the actor's output layer (near-zero residual) before "
                         "--phase-bias, then --critic-warmup critic-only iterations")
-    t.add_argument("--critic-warmup", type=int, default=25, help="first iterations that train the critic only")
+    t.add_argument("--critic-warmup", type=int, default=None,
+                   help="first iterations that train the critic only (default: PPOConfig's, 20)")
     t.add_argument("--gamma", type=float, default=0.996,
                    help="PPO discount (Table IV: 0.996); on --resume with another value, the first "
                         "--critic-warmup iterations train the critic alone")
@@ -137,7 +142,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="policy steps per env in each PPO update (Table IV: 200)")
     t.add_argument("--lr", type=float, default=5e-4,
                    help="PPO learning rate (Table IV: 5e-4); on --resume it replaces the checkpoint's")
-    t.add_argument("--lr-schedule", default="fixed", help="fixed (Table IV's 5e-4) | adaptive (rsl_rl's KL-driven)")
+    t.add_argument("--lr-schedule", default="adaptive",
+                   help="adaptive (rsl_rl's KL-driven, from --lr; default) | fixed (--lr throughout)")
     t.add_argument("--no-curriculum", action="store_true", help="train on the full Table I ranges from the start")
     t.add_argument("--curriculum-start", type=float, default=0.2, help="first curriculum level, in [0, 1]")
     t.add_argument("--dataset", default=None, help="collect the residual-dynamics dataset into this folder")
@@ -145,11 +151,12 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--dataset-env-stride", type=int, default=1, help="record every k-th env only")
     t.add_argument("--freeze-hidden", action="store_true",
                    help="PPO updates only the actor's output layer and noise (hidden layers kept)")
-    t.add_argument("--fall-penalty", type=float, default=-10.0,
-                   help="reward of the tick that ends in a fall (r_fail; default -10, alive ticks earn 1)")
-    t.add_argument("--val-every", type=int, default=0,
+    t.add_argument("--fall-penalty", type=float, default=None,
+                   help="reward of the tick that ends in a fall (r_fail; default EnvConfig's, -2; a second of "
+                        "perfect walking earns 2)")
+    t.add_argument("--val-every", type=int, default=50,
                    help="every N iterations, evaluate the policy as res-all on a validation set and keep the "
-                        "best in best.pt (0: never)")
+                        "best in best.pt (0: never; default 50)")
     t.add_argument("--val-episodes", type=int, default=100)
     t.add_argument("--val-seed", type=int, default=2000, help="the validation set's seed (the eval's is 1000)")
     t.add_argument("--val-disturbances", default="none",
@@ -305,19 +312,20 @@ def cmd_train(a) -> int:
         raise ValueError(f"--workers {a.workers} must not exceed --num-envs {a.num_envs}")
     if a.leg_loop not in ("compiled", "numpy"):
         raise ValueError(f"--leg-loop {a.leg_loop!r} is not known; allowed: compiled, numpy")
-    if not a.fall_penalty <= 0:
+    if a.fall_penalty is not None and not a.fall_penalty <= 0:
         raise ValueError(f"--fall-penalty {a.fall_penalty} is invalid; allowed: <= 0 (the reward of a fall tick)")
     env = EnvConfig(num_envs=a.num_envs, seed=a.seed,
                     ranges=RandomizationRanges(randomize_mpc_weights=a.randomize_mpc_weights),
                     dataset_dir=a.dataset, dataset_max_samples=a.dataset_max_samples,
-                    dataset_env_stride=a.dataset_env_stride, r_fail=a.fall_penalty,
+                    dataset_env_stride=a.dataset_env_stride,
+                    **({} if a.fall_penalty is None else {"r_fail": a.fall_penalty}),
                     fused_leg_loop=a.leg_loop == "compiled")
     if not 0.0 <= a.curriculum_start <= 1.0:
         raise ValueError(f"--curriculum-start {a.curriculum_start} is invalid; allowed: 0 to 1")
     cur = CurriculumConfig(enabled=not a.no_curriculum, start=a.curriculum_start)
-    if not a.init_std > 0:
+    if a.init_std is not None and not a.init_std > 0:
         raise ValueError(f"--init-std {a.init_std} must be > 0")
-    if a.critic_warmup < 0:
+    if a.critic_warmup is not None and a.critic_warmup < 0:
         raise ValueError(f"--critic-warmup {a.critic_warmup} must be >= 0")
     if a.lr_schedule not in ("fixed", "adaptive"):
         raise ValueError(f"--lr-schedule {a.lr_schedule!r} is not known; allowed: fixed, adaptive")
@@ -333,7 +341,8 @@ def cmd_train(a) -> int:
         raise ValueError(f"--gamma {a.gamma} is out of range; allowed: 0 < gamma < 1")
     if a.steps_per_env < 1:
         raise ValueError(f"--steps-per-env {a.steps_per_env} must be >= 1")
-    ppo = PPOConfig(init_std=a.init_std, critic_warmup=a.critic_warmup, schedule=a.lr_schedule, learning_rate=a.lr,
+    given = {k: v for k, v in (("init_std", a.init_std), ("critic_warmup", a.critic_warmup)) if v is not None}
+    ppo = PPOConfig(**given, schedule=a.lr_schedule, learning_rate=a.lr,
                     gamma=a.gamma, num_steps_per_env=a.steps_per_env,
                     phase_init_bias=0.0 if a.resume else a.phase_bias,
                     **({} if a.phase_std is None else {"phase_init_std": a.phase_std}))

@@ -22,6 +22,9 @@ from resloco.planning.gait import GaitConfig, GaitScheduler
 from resloco.robots import go1
 
 
+PHASE_RESIDUAL_MODES = ("shared", "per_leg")
+
+
 def _wrap(a: np.ndarray) -> np.ndarray:
     """Angle wrapped to [-π, π)."""
     return (a + np.pi) % (2 * np.pi) - np.pi
@@ -87,6 +90,22 @@ class ControllerConfig:
     shortened (or stretched) segments. Without it (the fourth π_RF run and before) a phase residual moves
     the contact switches while every plan still assumes the nominal 0.3 s: a constant speed-up of 1.6x
     let 6 of 10 fast probe commands through, with it 9 (``benchmarks/speed_probe.py``)."""
+    hold_foothold_residual: bool = True
+    """A leg's foothold residual is the one set at the last MPC tick before it lifts off, held through
+    its swing (the paper updates p_f⁺ at the contact switch). False: the residual set at every MPC tick
+    moves the swing target."""
+    phase_residual: str = "shared"
+    """How the four phase residuals advance the legs: ``shared``, their mean advances every leg, so the
+    gait keeps one clock and the diagonal pairs stay in sync; ``per_leg``, each leg's own (the paper's
+    literal interface; noise or any asymmetry then drifts the pairs apart)."""
+    hold_phase_residual: bool = True
+    """The phase residual is taken at each contact switch (and while settling) and held for the whole
+    segment, so one decision sets one stance / swing duration. False: the residual of every MPC tick."""
+
+    def __post_init__(self):
+        if self.phase_residual not in PHASE_RESIDUAL_MODES:
+            raise ValueError(f"phase_residual {self.phase_residual!r} is not known; allowed: "
+                             f"{', '.join(PHASE_RESIDUAL_MODES)}")
 
     @property
     def decimation(self) -> int:
@@ -107,7 +126,12 @@ class Controller:
         self.kp = np.asarray(cfg.kp_swing)
         self.kd = np.asarray(cfg.kd_swing)
         self.dp_res_h = np.zeros((N, 4, 3))
+        """The foothold residual in force per leg (yaw-aligned frame, m): see ``hold_foothold_residual``."""
         self.dphi_res = np.zeros((N, 4))
+        """The phase residual in force per leg and control tick: see ``phase_residual``."""
+        self._dp_cmd = np.zeros((N, 4, 3))
+        self._dphi_cmd = np.zeros((N, 4))
+        self._seg_latched = np.ones((N, 4), dtype=bool)
         self.tick = 0
         self.u_w = np.zeros((N, 4, 3))
         self.f_res = np.zeros((N, 12))
@@ -136,13 +160,35 @@ class Controller:
     # ------------------------------------------------------------------ residual interface
     def set_footstep_residual(self, dp_h: np.ndarray | None = None, dphi: np.ndarray | None = None) -> None:
         """δp_res (N, 4, 3) in the yaw-aligned frame, added to the heuristic footholds; δΦ_res (N, 4)
-        added to the phase once at the next MPC tick."""
+        added to the phases at every MPC tick. Both take effect at the next MPC tick, as
+        ``hold_foothold_residual``, ``phase_residual`` and ``hold_phase_residual`` say."""
         if dp_h is not None:
-            self.dp_res_h = np.asarray(dp_h, dtype=float)
+            self._dp_cmd = np.array(dp_h, dtype=float)
         if dphi is not None:
-            self.dphi_res = np.asarray(dphi, dtype=float)
-            if self.cfg.phase_residual_in_planner:
-                self.gait.rate_residual = self.dphi_res / self.cfg.mpc_period
+            self._dphi_cmd = np.array(dphi, dtype=float)
+
+    def _take_footstep_residual(self) -> None:
+        """At an MPC tick, before the gait advances: the residuals set by :meth:`set_footstep_residual`
+        come into force (:attr:`dp_res_h`, :attr:`dphi_res`, the gait's planning rate)."""
+        cfg, gait = self.cfg, self.gait
+        if cfg.hold_foothold_residual:  # legs on the ground take the new residual, swinging legs keep theirs
+            on_ground = gait.stance
+            self.dp_res_h = np.where(on_ground[..., None], self._dp_cmd, self.dp_res_h)
+        else:
+            self.dp_res_h = self._dp_cmd.copy()
+        d = self._dphi_cmd
+        if cfg.phase_residual == "shared":
+            d = np.repeat(d.mean(axis=1, keepdims=True), 4, axis=1)
+        if cfg.hold_phase_residual:  # a new segment (or settling) takes the new residual
+            take = (gait.segment_stance != self._seg_latched).any(axis=1) | (gait.hold > 1e-9)
+            self._seg_latched = gait.segment_stance.copy()
+            if not take.any():
+                return
+            d = np.where(take[:, None], d, self.dphi_res)
+        if not np.array_equal(d, self.dphi_res):
+            self.dphi_res = d
+            if cfg.phase_residual_in_planner:
+                gait.rate_residual = d / cfg.mpc_period
 
     def reset(self, state: RobotState, mask: np.ndarray | None = None) -> None:
         mask = np.ones(self.num_envs, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
@@ -152,6 +198,9 @@ class Controller:
             self.rd.reset(mask)
         self.dp_res_h[mask] = 0.0
         self.dphi_res[mask] = 0.0
+        self._dp_cmd[mask] = 0.0
+        self._dphi_cmd[mask] = 0.0
+        self._seg_latched[mask] = self.gait.segment_stance[mask]
         feet = self._feet_world(state)
         self.liftoff_w[mask] = feet[mask]
         self.foothold_w[mask] = feet[mask]
@@ -215,6 +264,8 @@ class Controller:
         if self.rd is not None:
             self.rd.observe(x, self.u_w * self.gait.stance[..., None], feet_w, state)
         mpc_tick = self.tick % cfg.decimation == 0
+        if mpc_tick:
+            self._take_footstep_residual()
         # advance the gait first, so the MPC plans with the contact set the legs use next
         switched = self.gait.step(cfg.dt, self.dphi_res if mpc_tick else None)
         if switched.any():

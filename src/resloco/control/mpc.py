@@ -114,7 +114,9 @@ class ConvexMPC:
         self.mass = mass
         self.inertia_inv = np.linalg.inv(inertia_b)
         H = cfg.horizon
-        self.Qbar = np.tile(cfg.state_weights(), H)  # (12H,)
+        self.Q = np.tile(cfg.state_weights(), (num_envs, 1))
+        """Per env, the diagonal state weight of every horizon step (N, 12): ``cfg.state_weights()``
+        unless :meth:`set_weights` changed it."""
         k = np.arange(H)
         lag = (k[:, None] - k[None, :]).astype(float)  # (H, H): row k (x_{k+1}), column j (u_j)
         self.a = cfg.dt * (lag >= 0)
@@ -136,6 +138,17 @@ class ConvexMPC:
         self._cons_cache: dict = {}
         self._pattern_cache: OrderedDict = OrderedDict()
         self.stats = MPCStats()
+
+    def set_weights(self, weights, mask: np.ndarray | None = None) -> None:
+        """Cost weights (w_p, w_φ, w_v, w_ω) for the selected envs (all if ``mask`` is None), one row per
+        selected env or one row for all; the per-axis factors of ``cfg`` stay. Shape: (n, 4) or (4,)."""
+        from dataclasses import replace
+
+        idx = np.arange(self.num_envs) if mask is None else np.flatnonzero(mask)
+        w = np.broadcast_to(np.asarray(weights, dtype=float), (len(idx), 4))
+        for i, (wp, wphi, wv, wom) in zip(idx, w):
+            self.Q[i] = replace(self.cfg, w_p=float(wp), w_phi=float(wphi), w_v=float(wv),
+                                w_omega=float(wom)).state_weights()
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         idx = np.arange(self.num_envs) if mask is None else np.flatnonzero(mask)
@@ -249,7 +262,7 @@ class ConvexMPC:
         f_res = np.zeros((N, 12)) if f_res is None else f_res
         M, Mphi = self.input_matrices(x0, feet_w, x_ref[:, 0, 6:9])
         e = self.free_response(x0, Mphi, f_res) - x_ref  # (N, H, 12)
-        QM = self.Qbar[:12, None] * M  # (N, 4, 12, 12)
+        QM = self.Q[:, None, :, None] * M  # (N, 4, 12, 12)
         P = np.matmul(np.swapaxes(M, 2, 3)[:, :, None], QM[:, None]).reshape(N, 16, 12, 12)  # M_tᵀ Q M_u
         E = np.matmul(self.Ct[None], e[:, None])  # (N, 4, H, 12): E_t = C_tᵀ e
         f_full = 2.0 * np.matmul(E, QM).sum(axis=1)

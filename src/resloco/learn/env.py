@@ -1,17 +1,29 @@
 """Training environment for the residual footstep module π_RF: rsl_rl's ``VecEnv`` over batched worlds.
 
-One env step is one 100 Hz control tick: the policy's residual is applied, then the nominal controller
+One env step is one 100 Hz control tick: the policy's residual is set, then the nominal controller
 (MPC solve + 10 leg-control / physics steps at 1 kHz) runs with the analytic residual dynamics.
 
 Action (16), in [−1, 1] after clipping, scaled to
     δp_res (4 × 3, yaw-aligned frame) = a[0:12] · ``dp_scale`` (default ±(0.10, 0.10, 0.03) m),
     δΦ_res (4)                         = a[12:16] · ``dphi_scale`` (default ±0.02 per tick; the nominal
     0.3 s segment advances 0.033 per tick, so the phase runs at 0.4x to 1.6x the nominal rate).
-Observation (113), DESIGN §1: command (3), roll/pitch/yaw (3), body rate (3), joint positions and
-velocities at k, k−1, k−2 (72), heuristic footholds in the yaw-aligned frame relative to the trunk (12),
-phases (4), planned contact flags (4), joint torques (12). The actor normalises them empirically.
-Reward: r_alive (1 per tick, −10 on failure) + c₁·‖W(x* − x)‖ + c₂·‖τ‖ with c₁ = −0.5, c₂ = −0.005 and
-W = the MPC's state weights normalised to unit mean; x* is the MPC's reference at the first step.
+The controller decides when they take effect (``ControllerConfig.hold_foothold_residual``,
+``phase_residual``, ``hold_phase_residual``): by default a leg's foothold residual is the one set just
+before it lifts off, and the mean phase residual is taken at each contact switch for the whole segment.
+The z components are unused while the controller sets footholds on the height map (the default).
+
+Observation, actor (113), DESIGN §1: command (3), roll/pitch (yaw zeroed) (3), body rate (3), joint
+positions and velocities at k, k−1, k−2 (72), heuristic footholds in the yaw-aligned frame relative to
+the trunk (12), phases (4), planned contact flags (4), joint torques (12). The critic gets these and
+``NUM_PRIVILEGED`` more (:meth:`ResidualFootstepEnv._privileged`): what a simulator knows and a robot
+does not. Both are normalised empirically.
+
+Reward per tick (:meth:`ResidualFootstepEnv._reward`, weights in ``EnvConfig``), scaled by the tick
+period 0.01 s so that a second of perfect walking earns w_lin + w_ang + r_alive:
+    dt · [ w_lin·exp(−‖v_xy − v*_xy‖²/σ_v) + w_ang·exp(−(ω_z − ω*_z)²/σ_ω) + r_alive
+           + c_state·‖W(x* − x)‖ + c_torque·‖τ‖ ],   and r_fail (once) on a failure;
+v in the yaw-aligned frame, W the MPC's state weights normalised to unit mean (x and y position and
+yaw excluded: their error shows in the velocity), x* the MPC's reference at the first step.
 Failure: the fall test of the evaluation (trunk / hip / thigh contact, |roll| or |pitch| > 1 rad, trunk
 below half the nominal height). Time-outs (episode length, or leaving the terrain) are reported in
 ``extras["time_outs"]`` so PPO bootstraps them.
@@ -63,10 +75,22 @@ class EnvConfig:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     dp_scale: tuple[float, float, float] = DP_SCALE
     dphi_scale: float = DPHI_SCALE
-    c_state: float = -0.5
+    w_lin: float = 1.0
+    """Weight of the planar-velocity tracking kernel exp(−‖v_xy − v*_xy‖²/σ_v) (per second)."""
+    w_ang: float = 0.5
+    """Weight of the yaw-rate tracking kernel exp(−(ω_z − ω*_z)²/σ_ω) (per second)."""
+    sigma_v: float = 0.25
+    """σ_v of the velocity kernel ((m/s)²): an error of 0.5 m/s earns e⁻¹ of the weight."""
+    sigma_w: float = 0.25
+    """σ_ω of the yaw-rate kernel ((rad/s)²)."""
+    r_alive: float = 0.5
+    """Reward for staying up (per second)."""
+    c_state: float = -0.1
+    """Weight of the paper's state term ‖W(x* − x)‖ (per second)."""
     c_torque: float = -0.005
-    r_alive: float = 1.0
-    r_fail: float = -10.0
+    """Weight of the paper's torque term ‖τ‖ (per second, τ in N m)."""
+    r_fail: float = -2.0
+    """Reward of the step that ends in a failure (once, not scaled by the tick period)."""
     cmd_ramp: float = 1.0
     """Seconds over which a freshly sampled command ramps in from zero (a joystick, not a step), after
     the controller's settling time."""
@@ -107,15 +131,19 @@ class EnvConfig:
         return self.controller.gait.settle_time + self.cmd_ramp + 0.5
 
 
+NUM_PRIVILEGED = 52
+"""Size of the critic's privileged observation (:meth:`ResidualFootstepEnv._privileged`)."""
+
 PUSH_SEED_OFFSET, PAYLOAD_SEED_OFFSET = 104_729, 224_737
 """Added to the seed of the pushes' and the payload positions' own generators (``episode_rng``), kept apart
 from the Table I draws; ``resloco eval --disturbances train`` draws with the same offsets."""
 
 
 def obs_dict(obs) -> TensorDict:
-    """rsl_rl's observation groups for an (n, NUM_OBS) array: the actor and the critic see the same."""
+    """rsl_rl's observation groups for an (n, NUM_OBS + NUM_PRIVILEGED) array: the actor's ``policy``
+    is its first NUM_OBS columns, the ``critic`` sees all."""
     o = torch.as_tensor(obs)
-    return TensorDict({"policy": o, "critic": o}, batch_size=[o.shape[0]])
+    return TensorDict({"policy": o[:, :NUM_OBS], "critic": o}, batch_size=[o.shape[0]])
 
 
 class ResidualFootstepEnv(VecEnv):
@@ -139,7 +167,7 @@ class ResidualFootstepEnv(VecEnv):
         self.cmd_now = np.zeros((N, 3))
         self.obs_builder = ObservationBuilder(N)
         self.tau = np.zeros((N, 12))
-        self.obs = np.zeros((N, NUM_OBS), dtype=np.float32)
+        self.obs = np.zeros((N, NUM_OBS + NUM_PRIVILEGED), dtype=np.float32)
         w = cfg.controller.mpc.state_weights()
         self._w = w / w.mean()
         self.dataset = None
@@ -217,6 +245,10 @@ class ResidualFootstepEnv(VecEnv):
                                              com_offset=tuple(p.com_offset), payload_pos=self._payload_pos[i])
             self.cmd[i] = p.cmd
             self.sim.worlds[i].set_pushes(self._pushes(i))
+            one = np.arange(self.num_envs) == i
+            m = self.cfg.controller.mpc
+            self.ctl.mpc.set_weights(p.mpc_weights if p.mpc_weights is not None else
+                                     (m.w_p, m.w_phi, m.w_v, m.w_omega), one)
         rpy = [tuple(self._params[i].init_rpy) for i in range(self.num_envs)]
         dz = [float(self._params[i].init_dz) for i in range(self.num_envs)]
         self.sim.reset(idx, rpy=rpy, dz=dz)
@@ -310,16 +342,19 @@ class ResidualFootstepEnv(VecEnv):
 
     def _reward(self, st: RobotState, failed: np.ndarray) -> np.ndarray:
         x, x_ref = self.ctl.x, self.ctl.x_ref
+        c = self.cfg
         e = x_ref - x
         e[:, 0:2] = 0.0  # position xy is integrated from the command; its error shows in velocity
         e[:, 5] = 0.0
         Rz = yaw_rotation(st.rpy[:, 2])
         v_h = np.einsum("nji,nj->ni", Rz, st.v_w)
         cmd = self.cmd_now
-        self._vel_err = np.linalg.norm(np.c_[v_h[:, :2] - cmd[:, :2], st.omega_b[:, 2] - cmd[:, 2]], axis=1)
-        r = (self.cfg.r_alive + self.cfg.c_state * np.linalg.norm(self._w * e, axis=1)
-             + self.cfg.c_torque * np.linalg.norm(self.tau, axis=1))
-        return np.where(failed, self.cfg.r_fail, r)
+        e_v = ((v_h[:, :2] - cmd[:, :2]) ** 2).sum(axis=1)
+        e_w = (st.omega_b[:, 2] - cmd[:, 2]) ** 2
+        self._vel_err = np.sqrt(e_v + e_w)
+        r = (c.w_lin * np.exp(-e_v / c.sigma_v) + c.w_ang * np.exp(-e_w / c.sigma_w) + c.r_alive
+             + c.c_state * np.linalg.norm(self._w * e, axis=1) + c.c_torque * np.linalg.norm(self.tau, axis=1))
+        return np.where(failed, c.r_fail, r * c.controller.mpc_period)
 
     def timing_summary(self) -> dict:
         """The accumulated step times with the MPC's share split out (s)."""
@@ -327,4 +362,30 @@ class ResidualFootstepEnv(VecEnv):
         return {**self.timing, "mpc_s": st.call_s, "qp_solver_s": st.solver_s}
 
     def _compute_obs(self) -> None:
-        self.obs[:] = self.obs_builder.build(self._command(), self._state(), self.ctl, self.tau)
+        st = self._state()
+        self.obs[:, :NUM_OBS] = self.obs_builder.build(self._command(), st, self.ctl, self.tau)
+        self.obs[:, NUM_OBS:] = self._privileged(st)
+
+    def _privileged(self, st: RobotState) -> np.ndarray:
+        """The critic's extra inputs (N, NUM_PRIVILEGED): true trunk velocity in the yaw-aligned frame (3),
+        trunk height above the ground under it (1), friction (1), payload mass (1), payload position (3),
+        CoM offset (3), the push force now acting, yaw-aligned, /100 N (3), the residual dynamics the MPC
+        gets (12), the foothold residuals and phase residuals in force (16), the planned footholds' height
+        relative to the trunk (4), the MPC weights (w_p, w_φ, w_v, w_ω) (4), settling (1)."""
+        N = self.num_envs
+        ctl, worlds = self.ctl, self.sim.worlds
+        Rz = yaw_rotation(st.rpy[:, 2])
+        v_h = np.einsum("nji,nj->ni", Rz, st.v_w)
+        ground = np.array([w.cfg.terrain.height_at_point(float(p[0]), float(p[1])) for w, p in zip(worlds, st.p_w)])
+        push = np.array([w.data.xfrc_applied[w.trunk_id, :3] for w in worlds])
+        push_h = np.einsum("nji,nj->ni", Rz, push) / 100.0
+        par = np.array([(p.friction, p.payload_mass, *pos, *p.com_offset)
+                        for p, pos in zip(self._params, self._payload_pos)])
+        q = ctl.mpc.Q
+        w = np.c_[q[:, 0], q[:, 3], q[:, 6], q[:, 9]]
+        out = np.concatenate([
+            v_h, (st.p_w[:, 2] - ground)[:, None], par, push_h, ctl.f_res,
+            ctl.dp_res_h.reshape(N, 12), ctl.dphi_res, ctl.foothold_w[..., 2] - st.p_w[:, 2:3], w,
+            (ctl.gait.hold > 1e-9)[:, None].astype(float),
+        ], axis=1)
+        return out.astype(np.float32)

@@ -32,37 +32,34 @@ class PPOConfig:
     num_mini_batches: int = 4
     num_learning_epochs: int = 4
     learning_rate: float = 5e-4
+    """Initial learning rate; the adaptive schedule moves it to keep the KL near ``desired_kl``."""
     gamma: float = 0.996
     lam: float = 0.95
     clip_param: float = 0.2
     value_loss_coef: float = 0.5
+    clip_value_loss: bool = False
+    """rsl_rl's clipped value loss (V moves at most ``clip_param`` per update). Off: with returns of
+    several units the clipped critic lagged the policy by many iterations."""
     entropy_coef: float = 0.0
     max_grad_norm: float = 0.5
     desired_kl: float = 0.01
-    schedule: str = "fixed"
-    """Learning-rate schedule: "fixed" (Table IV's rate throughout) or rsl_rl's "adaptive" (KL-driven,
-    ``desired_kl``). rsl_rl's optimizer holds the actor and the critic together, and with the small action
-    noise below the actor's KL overshoots at tiny steps: in the fourth run (adaptive) the rate sat at its
-    floor, 1e-5, for both, and over 5 M steps neither the fall hazard nor the return moved."""
-    init_std: float = 0.05
-    """Initial action noise (actions are in [−1, 1]). At 0.2 the exploration noise alone (2 cm of
-    foothold jitter every tick) made the robot fall 11x as often as the zero residual (0.44 against 0.04
-    falls per 1000 env steps at curriculum level 0.45), so the training hazard that drives the
-    curriculum measured the noise, not the policy: the second and third runs stalled at levels 0.35-0.6
-    while their deterministic policies were as safe as the zero residual (0.06)."""
-    phase_init_std: float | None = 0.3
-    """Initial action noise of the four phase actions (None: ``init_std``). Phase noise is benign where
-    foothold noise is not (a tick's δΦ moves a switch by at most 2.4 ms at 0.3), and a speed-up only pays
-    off when held over a whole segment, so it needs the wider noise to be found; with 0.05 on every
-    action the fifth run's phase residuals never left zero."""
+    schedule: str = "adaptive"
+    """Learning-rate schedule: rsl_rl's "adaptive" (KL-driven, ``desired_kl``) or "fixed" (Table IV's
+    rate throughout)."""
+    init_std: float = 0.15
+    """Initial action noise of the twelve foothold actions (actions are in [−1, 1]; 0.15 is 1.5 cm). The
+    controller holds a leg's foothold residual from lift-off to touchdown, so the noise moves each
+    touchdown once instead of jittering the swing target at every tick."""
+    phase_init_std: float | None = 0.5
+    """Initial action noise of the four phase actions (None: ``init_std``). The controller applies their
+    mean, held over a segment, so a segment's rate varies by 0.25·``dphi_scale`` per tick (1σ)."""
     phase_init_bias: float = 0.0
     """Initial mean of the four phase actions (in [−1, 1] before scaling; 0.5 runs the gait 1.3x as fast).
-    A fresh run's output layer starts near zero (``last_layer_scale``), so this is where it starts."""
-    critic_warmup: int = 25
-    """PPO iterations at the start in which only the critic learns (the actor stays the near-zero
-    residual): with an untrained critic the advantages are noise, and the actor's random walk in the
-    foothold residual (a state feedback, like a random change of the Raibert gains) made the robot fall
-    twenty times more often than the nominal controller within 40 iterations."""
+    A fresh run's output layer starts near zero (``last_layer_scale``), so this is where it starts; 0 is
+    the zero residual, i.e. res-dyn."""
+    critic_warmup: int = 20
+    """PPO iterations at the start in which only the critic learns (the actor stays the initial
+    residual): with an untrained critic the advantages are noise."""
     last_layer_scale: float = 0.01
     """The actor's output layer is initialised at this fraction of the default (see _small_last_layer)."""
 
@@ -84,6 +81,7 @@ class PPOConfig:
                           "num_mini_batches": self.num_mini_batches, "clip_param": self.clip_param,
                           "gamma": self.gamma, "lam": self.lam, "value_loss_coef": self.value_loss_coef,
                           "entropy_coef": self.entropy_coef, "learning_rate": self.learning_rate,
+                          "use_clipped_value_loss": self.clip_value_loss,
                           "max_grad_norm": self.max_grad_norm, "schedule": self.schedule,
                           "desired_kl": self.desired_kl},
             "actor": {**model, "distribution_cfg": {"class_name": "GaussianDistribution",
@@ -139,7 +137,7 @@ class TrainConfig:
     workers (how the shipped π_RF was trained)."""
     save_every: int = 5
     seed: int = 0
-    val_every: int = 0
+    val_every: int = 50
     """Every this many iterations, evaluate the deterministic policy as ``res-all`` on a fixed validation
     set (``resloco eval``'s draw with ``val_seed``) and keep the best in ``best.pt``; 0 disables. The
     training return is not the eval's success: it is measured on the noisy policy, includes pushes and
@@ -334,10 +332,11 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
             hazard = stats.pop("falls_per_step") * cfg.env.episode_length
             # counted on from the last row: a resumed run may use another batch size than its past
             steps_before = int(float(rows[-1]["policy_steps"])) if rows else it * steps_per_it
+            stat_keys = ("update_s", "kl", "clip_fraction", "learning_rate", "std_foothold", "std_phase")
             rows.append({"iteration": it, "policy_steps": steps_before + steps_per_it,
                          "steps_per_s": steps_per_it / dt, **stats, "fall_hazard": hazard, "level": level,
-                         "update_s": losses["update_s"],
-                         **{f"loss_{k}": float(v) for k, v in losses.items() if k != "update_s"}})
+                         **{k: losses[k] for k in stat_keys},
+                         **{f"loss_{k}": float(v) for k, v in losses.items() if k not in stat_keys}})
             update_total += losses["update_s"]
             if writer is not None:
                 for k, v in rows[-1].items():
@@ -346,7 +345,10 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(ret=f"{stats['mean_return']:.1f}", hazard=f"{hazard:.2f}", level=f"{level:.2f}")
-            if cfg.val_every and (it + 1) % cfg.val_every == 0:
+            # validation: the initial policy (the actor is frozen through the first, critic-only iteration)
+            # and every val_every iterations
+            first = it == 0 and cfg.ppo.critic_warmup > 0
+            if cfg.val_every and ((it + 1) % cfg.val_every == 0 or first):
                 t_val = time.time()
                 val = _validate(runner, cfg, out, it)
                 rows[-1].update(val_success=val["success_rate"], val_rms_vel_error=val["rms_vel_error_mean"],
@@ -425,8 +427,8 @@ def _previous_gamma(out: str) -> float | None:
 
 def _iteration(runner, env, num_steps: int, freeze_actor: bool = False, rollout: str = "sync") -> dict:
     """One PPO iteration: collect num_steps per env, then update (rsl_rl's algorithm, our loop). With
-    ``freeze_actor`` the actor's network and action noise are restored after the update (the critic
-    learns; the observation normaliser keeps its statistics). ``rollout``: ``sync`` steps the envs from
+    ``freeze_actor`` the actor's network and action noise get no gradient (the critic learns; the
+    observation normaliser keeps its statistics). ``rollout``: ``sync`` steps the envs from
     here (rsl_rl's ``act`` / ``process_env_step`` at every step); ``async`` has the workers run the whole
     rollout with copies of the actor and critic (``workers.collect``) and then replays it into rsl_rl's
     storage through the same ``process_env_step`` (time-out bootstrap included)."""
@@ -455,14 +457,37 @@ def _iteration(runner, env, num_steps: int, freeze_actor: bool = False, rollout:
         alg.compute_returns(obs)
     env.obs_now = obs
     t_update = time.perf_counter()
-    keep = None
+    batch = next(alg.storage.mini_batch_generator(1, 1))  # the whole rollout, for the update's statistics
+    # a frozen actor gets no gradient, so its KL stays 0 and the adaptive schedule keeps the critic's rate
+    params = list(alg.actor.parameters())
+    trainable = [p.requires_grad for p in params]
     if freeze_actor:
-        keep = {k: v.clone() for k, v in alg.actor.state_dict().items() if not k.startswith("obs_normalizer")}
-    losses = dict(alg.update())
-    if keep is not None:
-        alg.actor.load_state_dict(keep, strict=False)
+        for p in params:
+            p.requires_grad_(False)
+    try:
+        losses = dict(alg.update())
+    finally:
+        for p, t in zip(params, trainable):
+            p.requires_grad_(t)
     losses["update_s"] = time.perf_counter() - t_update
+    losses.update(_update_stats(alg, batch))
     return losses
+
+
+def _update_stats(alg, batch) -> dict:
+    """What the update did to the policy, over the whole rollout: mean KL(old ‖ new), the fraction of
+    samples whose probability ratio left the clip range, the learning rate, the mean action noise of the
+    foothold and phase actions."""
+    with torch.inference_mode():
+        alg.actor(batch.observations, stochastic_output=True)
+        new = tuple(p.clone() for p in alg.actor.output_distribution_params)
+        logp = alg.actor.get_output_log_prob(batch.actions)
+        kl = alg.actor.get_kl_divergence(batch.old_distribution_params, new).mean()
+        ratio = torch.exp(logp - batch.old_actions_log_prob.squeeze(-1))
+        clipped = ((ratio - 1.0).abs() > alg.clip_param).float().mean()
+        std = new[1].mean(dim=0)
+    return {"kl": float(kl), "clip_fraction": float(clipped), "learning_rate": float(alg.learning_rate),
+            "std_foothold": float(std[:12].mean()), "std_phase": float(std[12:16].mean())}
 
 
 def _validate(runner, cfg: TrainConfig, out: str, it: int) -> dict:

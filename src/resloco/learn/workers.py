@@ -45,7 +45,7 @@ def _worker(conn, cfg: EnvConfig) -> None:
             cpu0 = resource.getrusage(resource.RUSAGE_SELF)
         if cmd == "step":
             obs, rew, done, extras = env.step(torch.from_numpy(arg))
-            conn.send((obs["policy"].numpy(), rew.numpy(), done.numpy(), extras["time_outs"].numpy(),
+            conn.send((obs["critic"].numpy(), rew.numpy(), done.numpy(), extras["time_outs"].numpy(),
                        {k: float(v) for k, v in extras["log"].items()}))
         elif cmd == "rollout":
             actor, critic, num_steps = arg
@@ -71,7 +71,7 @@ def collect(env, actor, critic, num_steps: int) -> dict:
     where it was. The policy's time goes into ``env.timing["policy_s"]``."""
     o = env.get_observations()
     n = o.batch_size[0]
-    out = {"obs": np.empty((num_steps, *o["policy"].shape), np.float32),
+    out = {"obs": np.empty((num_steps, *o["critic"].shape), np.float32),
            "rewards": np.empty((num_steps, n), np.float32), "dones": np.empty((num_steps, n), bool),
            "time_outs": np.empty((num_steps, n), bool)}
     cols: dict[str, list] = {"actions": [], "values": [], "log_prob": [], "dist": []}
@@ -85,7 +85,7 @@ def collect(env, actor, critic, num_steps: int) -> dict:
             cols["dist"].append(tuple(p.clone() for p in actor.output_distribution_params))
             cols["actions"].append(a)
             policy_s += time.perf_counter() - t0
-            out["obs"][t] = o["policy"].numpy()
+            out["obs"][t] = o["critic"].numpy()  # the actor's and the critic's inputs
             o, rew, done, extras = env.step(a)
             out["rewards"][t] = rew.numpy()
             out["dones"][t] = done.numpy()
@@ -93,7 +93,7 @@ def collect(env, actor, critic, num_steps: int) -> dict:
     for k in ("actions", "values", "log_prob"):
         out[k] = torch.stack(cols[k]).numpy()
     out["dist"] = tuple(torch.stack(p).numpy() for p in zip(*cols["dist"]))
-    out["last_obs"] = o["policy"].numpy().copy()
+    out["last_obs"] = o["critic"].numpy().copy()
     env.timing["policy_s"] += policy_s
     return out
 
