@@ -63,6 +63,8 @@ def test_res_dyn_run_plots_the_residual(tmp_path, capsys):
         (["eval", "--controllers", "res-all:analytic:oracle"], "oracle"),
         (["eval", "--jobs", "0"], "--jobs 0"),
         (["experiment", "robustness", "--controllers", "res-all:magic"], "magic"),
+        (["experiment", "robustness", "--push-sweep", "40,inf"], "inf"),
+        (["experiment", "robustness", "--push-sweep", "40,-5"], "-5"),
         (["train", "--critic-warmup", "-2"], "-2"),
         (["train", "--lr-schedule", "cosine"], "cosine"),
         (["train", "--curriculum-start", "1.5"], "1.5"),

@@ -99,3 +99,34 @@ def test_push_sequence_variants_are_seeded_shuffles_of_the_scenario():
         assert 0.8 * sc.push_force <= v.push_force <= 1.2 * sc.push_force
         assert v.t_pushes == sc.t_pushes and v.payload_mass == sc.payload_mass
     assert len({v.directions for v in vs}) > 1 and len({v.push_force for v in vs}) == 5
+
+
+def _gait_trace(stance_times, dt=0.01, t_end=4.0):
+    """A synthetic 100 Hz trace: leg 0 in stance over the given (start, end) intervals, leg 1 opposite."""
+    t = np.arange(0.0, t_end, dt)
+    st = np.zeros((t.size, 4), bool)
+    for a, b in stance_times:
+        st[(t >= a - 1e-9) & (t < b - 1e-9), 0] = True
+    st[:, 3] = st[:, 0]
+    st[:, 1] = st[:, 2] = ~st[:, 0]
+    return {"t": t, "stance": st, "dp_res": np.zeros((t.size, 4, 3)), "dphi": np.zeros((t.size, 4))}
+
+
+def test_push_reactions_measure_the_stance_change_and_the_foothold_residual():
+    from resloco.experiments.robustness import RobustnessScenario, reactions, stance_segments
+
+    # 0.3 s stances until 2.1 s, then one of 0.2 s right after the push at 2.15 s
+    iv = [(0.3 + 0.6 * k, 0.6 + 0.6 * k) for k in range(3)] + [(2.2, 2.4), (2.7, 3.0)]
+    tr = _gait_trace(iv)
+    segs = stance_segments(tr)
+    got = {(round(s, 3), round(d, 3)) for s, d in segs}
+    assert {(0.9, 0.3), (1.5, 0.3), (2.2, 0.2), (2.4, 0.3)} <= got  # legs 0/3 and legs 1/2
+    assert all(s > 0 for s, _ in segs) and (0.0, 0.3) not in got  # the cut first segment is left out
+    tr["dp_res"][(tr["t"] >= 2.25) & (tr["t"] < 2.3), 2, :2] = (0.03, 0.04)  # 5 cm on one leg
+    sc = RobustnessScenario(t_payload=2.0, t_pushes=(2.15,), duration=4.0)
+    r = reactions(tr, sc)
+    assert r["stance_A"] == pytest.approx(0.3)
+    p = r["pushes"][0]
+    assert p["stance_change"] == pytest.approx(0.2 / 0.3 - 1.0)
+    assert p["max_dp_xy"] == pytest.approx(0.05)
+    assert r["rms_dp_xy_A"] == 0.0

@@ -35,7 +35,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("run", help="simulate one episode and write summary.json, traces, plots")
-    r.add_argument("--controller", default="vanilla-mpc", help="vanilla-mpc | res-dyn | res-all")
+    r.add_argument("--controller", default="vanilla-mpc", help="vanilla-mpc | res-dyn | res-all | res-const")
     r.add_argument("--policy", default=None, help="res-all: π_RF checkpoint (default: the shipped one)")
     r.add_argument("--rd", default="analytic", help="residual dynamics: analytic | learned (π_RD)")
     r.add_argument("--rd-checkpoint", default=None, help="--rd learned: π_RD checkpoint (default: the shipped one)")
@@ -77,6 +77,9 @@ def _parser() -> argparse.ArgumentParser:
     x.add_argument("--estimator", default="kf", help="rd-compare: state fed to π_RD: kf | ground-truth")
     x.add_argument("--payload", type=float, default=6.0, help="robustness: payload mass (kg)")
     x.add_argument("--push-force", type=float, default=60.0, help="robustness: push force (N)")
+    x.add_argument("--push-sweep", default="40,60,80,100,120",
+                   help="robustness: push magnitudes (N, comma-separated) of the push-magnitude sweep, each run on "
+                        "the --variants; empty: no sweep")
     x.add_argument("--variants", type=int, default=5,
                    help="robustness: seeded variants of the push sequence (shuffled order, magnitude x U[0.8, 1.2])")
     x.add_argument("--out", default=None)
@@ -92,7 +95,7 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--workers", type=int, default=2)
 
     e = sub.add_parser("eval", help="held-out Table I evaluation set, per controller")
-    e.add_argument("--controllers", default="vanilla-mpc,res-dyn,res-all",
+    e.add_argument("--controllers", default="vanilla-mpc,res-dyn,res-const,res-all",
                    help="comma-separated controller[:rd[:estimator]], e.g. res-all,res-all:learned:kf")
     e.add_argument("--rd-checkpoint", default=None, help="π_RD checkpoint for :learned variants")
     e.add_argument("--episodes", type=int, default=200)
@@ -263,6 +266,7 @@ def cmd_experiment(a) -> int:
         nominal_experiment(out, duration=_positive(str(a.duration), "--duration"), seeds=a.seeds)
     elif a.name == "robustness":
         from resloco.experiments.robustness import RobustnessScenario, robustness_experiment
+        from resloco.sim.world import MAX_PUSH_FORCE
 
         if not 0 <= a.payload <= 20:
             raise ValueError(f"--payload {a.payload} out of range; allowed: 0 to 20 kg")
@@ -273,9 +277,18 @@ def cmd_experiment(a) -> int:
             parse_variant(c)
         if not 0 <= a.variants <= 1000:
             raise ValueError(f"--variants {a.variants} out of range; allowed: 0 to 1000")
+        forces = []
+        for v in (x.strip() for x in a.push_sweep.split(",") if x.strip()):
+            try:
+                f = float(v)
+            except ValueError:
+                f = float("nan")
+            if not 0 < f <= MAX_PUSH_FORCE:
+                raise ValueError(f"--push-sweep value {v!r} is invalid; allowed: numbers in (0, {MAX_PUSH_FORCE:g}] N")
+            forces.append(f)
         robustness_experiment(out, controllers=names, policy=a.policy, rd_checkpoint=a.rd_checkpoint,
                               scenario=RobustnessScenario(payload_mass=a.payload, push_force=a.push_force),
-                              variants=a.variants)
+                              variants=a.variants, push_forces=tuple(forces))
     elif a.name == "rd-compare":
         from resloco.experiments.episode import check_estimator
         from resloco.experiments.robustness import rd_compare_experiment

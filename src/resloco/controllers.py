@@ -8,8 +8,13 @@ from __future__ import annotations
 from resloco.control.controller import Controller, ControllerConfig
 from resloco.residual.dynamics import SOURCES, AnalyticResidual
 
-CONTROLLERS = ("vanilla-mpc", "res-dyn", "res-all")
-"""Available now; the ablation variants arrive later."""
+CONTROLLERS = ("vanilla-mpc", "res-dyn", "res-all", "res-const")
+"""Available now; the ablation variants arrive later. ``res-const`` is res-dyn with the best constant
+footstep residual (``BEST_CONSTANT_PHASE``, zero footholds): the reference a trained π_RF must beat."""
+BEST_CONSTANT_PHASE = 0.75
+"""Phase action of ``res-const`` (1.45x the nominal gait rate): the best of the constant phase actions
+0, 0.25, 0.5, 0.75, 1 on the validation episodes (``benchmarks/constant_phase_sweep.py``,
+``results/constant_phase_sweep.md``)."""
 DEFAULT_POLICY = "checkpoints/res_footstep/checkpoint.pt"
 """π_RF used by res-all unless another checkpoint is given."""
 DEFAULT_RD = "checkpoints/res_dynamics/checkpoint.pt"
@@ -37,7 +42,7 @@ def make_controller(name: str, num_envs: int, cfg: ControllerConfig = Controller
                     rd_source: str = "commanded", rd_cutoff: float = 10.0, policy: str | None = None,
                     rd_checkpoint: str | None = None) -> Controller:
     """The named controller. res-all carries its π_RF as ``ctl.footstep_policy`` (the episode runner
-    feeds it at 100 Hz); the others have ``footstep_policy = None``."""
+    feeds it at 100 Hz), res-const its constant residual; the others have ``footstep_policy = None``."""
     check_controller(name)
     check_rd(rd, rd_source)
     ctl = Controller(num_envs, cfg)
@@ -46,7 +51,11 @@ def make_controller(name: str, num_envs: int, cfg: ControllerConfig = Controller
         from resloco.residual.footstep import PolicyFootstepResidual
 
         ctl.footstep_policy = PolicyFootstepResidual(policy or DEFAULT_POLICY, num_envs)
-    if name in ("res-dyn", "res-all"):
+    elif name == "res-const":
+        from resloco.residual.footstep import ConstantFootstepResidual
+
+        ctl.footstep_policy = ConstantFootstepResidual(num_envs, phase_action=BEST_CONSTANT_PHASE)
+    if name in ("res-dyn", "res-all", "res-const"):
         analytic = learned = None
         if rd in ("analytic", "analytic+learned"):
             analytic = AnalyticResidual(num_envs, ctl.mass, ctl.inertia_b, dt=cfg.dt, fc=rd_cutoff, source=rd_source)

@@ -162,7 +162,7 @@ def eval_markdown(result: dict, paired: dict, vx: np.ndarray, head: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-all"), out: str = "runs/eval", seed: int = 1000,
+def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-const", "res-all"), out: str = "runs/eval", seed: int = 1000,
              n: int = 200, batch: int = 50, policy: str | None = None, rd_checkpoint: str | None = None,
              jobs: int = 1, duration: float = 10.0, cmd_ramp: float = EVAL_CMD_RAMP,
              disturbances: str = "none", verbose: bool = True) -> dict:

@@ -87,11 +87,15 @@ def default_controllers() -> tuple[str, ...]:
 
 def robustness_experiment(out: str = "runs/robustness", controllers=None,
                           scenario: RobustnessScenario = RobustnessScenario(), policy: str | None = None,
-                          progress: bool = True, rd_checkpoint: str | None = None, variants: int = 0) -> dict:
+                          progress: bool = True, rd_checkpoint: str | None = None, variants: int = 0,
+                          push_forces: tuple[float, ...] = ()) -> dict:
     """Each controller is a variant "controller[:rd[:estimator]]" as in ``resloco eval``. With
     ``variants`` > 0 each controller also runs that many seeded variants of the push sequence
     (:meth:`RobustnessScenario.variant` 1..variants): how many it survives, by the fall rule and the strict
-    one (no shin contact either), goes into ``variants`` of the result and below the table."""
+    one (no shin contact either), goes into ``variants`` of the result and below the table.
+    ``push_forces``: the same variants again with the sequence's magnitude set to each of these forces
+    (N) before the variant's ±20 % (the push-magnitude sweep, ``push_sweep`` of the result).
+    Below the table, how each controller's footstep residual reacts to each push (:func:`reactions`)."""
     controllers = default_controllers() if controllers is None else tuple(controllers)
     parsed = variants_of(controllers)
     os.makedirs(out, exist_ok=True)
@@ -107,18 +111,24 @@ def robustness_experiment(out: str = "runs/robustness", controllers=None,
                       "drift_B": planar_drift(tr, *scenario.phases()["B"])}
         traces[name] = tr
         np.savez_compressed(os.path.join(out, f"trace_{name.replace(':', '_')}.npz"), **tr)
-    survived = {}
-    if variants > 0:
-        eps = [EpisodeConfig(world=scenario.variant(k).world(), cmd=(0.0, 0.0, 0.0), duration=scenario.duration,
-                             seed=k) for k in range(1, variants + 1)]
+    def survival(sc: RobustnessScenario) -> dict:
+        eps = [EpisodeConfig(world=sc.variant(k).world(), cmd=(0.0, 0.0, 0.0), duration=sc.duration, seed=k)
+               for k in range(1, variants + 1)]
+        got = {}
         for name, (ctl, rd, est) in zip(controllers, parsed):
             rs = run_episodes(eps, controller=ctl, record=False, policy=policy, rd=rd, estimator=est,
                               rd_checkpoint=rd_checkpoint)
-            survived[name] = {"success": [r["summary"]["success"] for r in rs],
-                              "success_strict": [r["summary"]["success_strict"] for r in rs],
-                              "push_force": [float(np.linalg.norm(e.world.pushes[0].force)) for e in eps]}
-    write_json(os.path.join(out, "robustness.json"), {"scenario": scenario, "rows": rows, "variants": survived})
-    md = _table_md(rows, scenario) + _variants_md(survived)
+            got[name] = {"success": [r["summary"]["success"] for r in rs],
+                         "success_strict": [r["summary"]["success_strict"] for r in rs],
+                         "push_force": [float(np.linalg.norm(e.world.pushes[0].force)) for e in eps]}
+        return got
+
+    survived = survival(scenario) if variants > 0 else {}
+    sweep = {f"{f:g}": survival(replace(scenario, push_force=float(f))) for f in push_forces} if variants > 0 else {}
+    react = {name: reactions(tr, scenario) for name, tr in traces.items()}
+    write_json(os.path.join(out, "robustness.json"), {"scenario": scenario, "rows": rows, "variants": survived,
+                                                      "push_sweep": sweep, "reactions": react})
+    md = _table_md(rows, scenario) + _variants_md(survived) + _sweep_push_md(sweep) + _reactions_md(react)
     with open(os.path.join(out, "table2.md"), "w") as f:
         f.write(md)
     plot_fig3(traces, scenario, os.path.join(out, "fig3.png"))
@@ -190,6 +200,80 @@ def plot_fig4(traces: dict, sc: RobustnessScenario, path: str, window: tuple[flo
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+REACTION_WINDOW = 0.4
+"""Seconds after a push's start in which :func:`reactions` looks for the footstep residual's response."""
+
+
+def stance_segments(tr: dict) -> list[tuple[float, float]]:
+    """(start time, duration) of every stance segment of every leg in a 100 Hz trace, in time order;
+    segments cut by the trace's ends are left out."""
+    t, out = tr["t"], []
+    dt = float(t[1] - t[0]) if len(t) > 1 else 0.01
+    for leg in range(tr["stance"].shape[1]):
+        edges = np.diff(np.r_[0, tr["stance"][:, leg].astype(int), 0])
+        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+        out += [(float(t[a]), (b - a) * dt) for a, b in zip(starts, ends) if a > 0 and b < len(t)]
+    return sorted(out)
+
+
+def reactions(tr: dict, sc: RobustnessScenario) -> dict:
+    """How the footstep residual reacts to each push (the paper's Fig. 4): per push, the shortest stance
+    that starts within ``REACTION_WINDOW`` s after its start, against the median stance of phase A
+    (``stance_change``, relative), and the largest |δp_xy| of any leg in that window (m); for phase A,
+    the RMS |δp_xy| over legs and ticks (m) and the mean phase residual per tick."""
+    segs = stance_segments(tr)
+    a0, a1 = sc.phases()["A"]
+    nominal = np.median([d for s, d in segs if a0 <= s < a1]) if any(a0 <= s < a1 for s, _ in segs) else np.nan
+    dp = np.linalg.norm(tr["dp_res"][..., :2], axis=-1)  # (T, 4)
+    t = tr["t"]
+    pushes = []
+    for tp in sc.t_pushes:
+        if t[-1] < tp:
+            break
+        win = (t >= tp) & (t < tp + REACTION_WINDOW)
+        d = [dur for s, dur in segs if tp <= s < tp + REACTION_WINDOW]
+        pushes.append({"time": float(tp), "stance_change": float(min(d) / nominal - 1.0) if d else None,
+                       "max_dp_xy": float(dp[win].max()) if win.any() else None})
+    sel = (t >= a0) & (t < a1)
+    return {"stance_A": float(nominal), "rms_dp_xy_A": float(np.sqrt(np.mean(dp[sel] ** 2))),
+            "mean_dphi_A": float(np.mean(tr["dphi"][sel])), "pushes": pushes}
+
+
+def _reactions_md(react: dict) -> str:
+    react = {k: v for k, v in react.items() if k != "vanilla-mpc"}
+    if not react:
+        return ""
+    n = max(len(v["pushes"]) for v in react.values())
+    lines = ["", f"Footstep residual's reaction to each push (paper Fig. 4), within {REACTION_WINDOW:g} s of its "
+             "start: shortest stance against phase A's median, and largest |δp_xy| of any leg; phase A: RMS "
+             "|δp_xy| and mean phase residual per tick.", "",
+             "| controller | stance A (s) | RMS \|δp_xy\| A (cm) | δΦ A | "
+             + " | ".join(f"push {i + 1}: stance, max \|δp_xy\| (cm)" for i in range(n)) + " |",
+             "| --- " * (4 + n) + "|"]
+    for name, r in react.items():
+        cells = [f"{100 * p['stance_change']:+.0f} %, {100 * p['max_dp_xy']:.1f}"
+                 if p["stance_change"] is not None and p["max_dp_xy"] is not None else "-" for p in r["pushes"]]
+        cells += ["fell"] * (n - len(cells))
+        lines.append(f"| {name} | {r['stance_A']:.3f} | {100 * r['rms_dp_xy_A']:.2f} | {r['mean_dphi_A']:.4f} | "
+                     + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _sweep_push_md(sweep: dict) -> str:
+    if not sweep:
+        return ""
+    forces = list(sweep)
+    names = list(sweep[forces[0]])
+    n = len(sweep[forces[0]][names[0]]["success"])
+    lines = ["", f"Push-magnitude sweep: the four-push sequence at each magnitude, {n} seeded variants each "
+             "(order shuffled, magnitude x U[0.8, 1.2]); survived, strict (lenient).", "",
+             "| controller | " + " | ".join(f"{f} N" for f in forces) + " |", "| --- " * (1 + len(forces)) + "|"]
+    for name in names:
+        cells = [f"{sum(sweep[f][name]['success_strict'])} ({sum(sweep[f][name]['success'])}) / {n}" for f in forces]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def _rms(tr, key, i, a, b):

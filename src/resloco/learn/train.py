@@ -532,7 +532,7 @@ def plot_curve(out: str) -> str | None:
     steps = np.array([float(r["policy_steps"]) for r in rows]) / 1e6
     panels = [("mean_return", "mean episode return"), ("mean_episode_length", "mean episode length (ticks)"),
               ("fall_hazard", "falls per 1000 env steps"), ("level", "curriculum level"),
-              ("val_success", "validation success")]
+              ("kl", "KL per update"), ("val_success", "validation success (deterministic)")]
     panels = [(k, lab) for k, lab in panels if any(r.get(k, "") != "" for r in rows)]
     fig, axs = plt.subplots(len(panels), 1, figsize=(7, 2.2 * len(panels) + 0.5), sharex=True)
     for ax, (key, label) in zip(np.atleast_1d(axs), panels):

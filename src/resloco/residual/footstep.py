@@ -80,6 +80,23 @@ class PolicyFootstepResidual:
             return self.mlp(self._torch.from_numpy(x.astype(np.float32))).numpy()
 
 
+class ConstantFootstepResidual:
+    """A footstep residual that is the same action for every leg, state and tick: foothold actions
+    ``foothold_action`` (x, y, z) and phase action ``phase_action``, in [−1, 1] before scaling. Has the
+    interface of :class:`PolicyFootstepResidual` (``obs``, ``action``)."""
+
+    def __init__(self, num_envs: int, phase_action: float = 0.0, foothold_action=(0.0, 0.0, 0.0)):
+        for v in (phase_action, *foothold_action):
+            if not -1.0 <= v <= 1.0:
+                raise ValueError(f"constant action {v} is out of range; allowed: -1 to 1")
+        self.obs = ObservationBuilder(num_envs)
+        self._a = np.r_[np.tile(np.asarray(foothold_action, dtype=np.float32), 4),
+                        np.full(4, phase_action, dtype=np.float32)]
+
+    def action(self, obs: np.ndarray) -> np.ndarray:
+        return np.broadcast_to(self._a, (obs.shape[0], NUM_ACTIONS)).copy()
+
+
 def write_constant_policy(path: str, phase_action: float = 0.0, foothold_action=(0.0, 0.0, 0.0),
                           hidden_dims=(256, 128)) -> str:
     """Write a π_RF checkpoint whose action is constant (the same for every leg and state): foothold
