@@ -24,7 +24,7 @@ def main(ckpt: str, mode: str, seed: int = 5, n: int = 60) -> None:
     torch.set_num_threads(1)
     env = ResidualFootstepEnv(EnvConfig(num_envs=n, seed=seed, level=1.0))
     pol = PolicyFootstepResidual(ckpt, n)
-    std = torch.load(ckpt, weights_only=False)["actor_state_dict"]["distribution.std_param"].numpy()
+    std = torch.load(ckpt, weights_only=True)["actor_state_dict"]["distribution.std_param"].numpy()
     rng = np.random.default_rng(seed)
     done_once, failed, length = np.zeros(n, bool), np.zeros(n, bool), np.full(n, env.max_episode_length)
     obs = env.obs.copy()

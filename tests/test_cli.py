@@ -91,14 +91,29 @@ def test_new_commands_reject_bad_input_in_one_line(argv, needle, capsys, tmp_pat
         (["run", "--controller", "res-all", "--policy", "{wrong}"], "'actor_state_dict'"),
         (["run", "--controller", "res-dyn", "--rd", "learned", "--rd-checkpoint", "{bad}"],
          "is not a resloco checkpoint"),
+        (["run", "--controller", "res-all", "--policy", "{rd}"], "is a π_RD (resloco fit-rd) checkpoint; expected"),
+        (["run", "--controller", "res-dyn", "--rd", "learned", "--rd-checkpoint", "{rf}"],
+         "is a π_RF (resloco train) checkpoint; expected"),
+        (["run", "--controller", "res-all", "--policy", "{cut}"], "is not a resloco checkpoint"),
+        (["run", "--controller", "res-all", "--policy", "{newer}"], "schema 99"),
     ],
 )
 def test_bad_values_and_files_get_one_line_errors(argv, needle, capsys, tmp_path):
     import torch
 
+    from resloco.residual.footstep import write_constant_policy
+
     (tmp_path / "bad.pt").write_text("not a checkpoint")
     torch.save({"something": 1}, tmp_path / "wrong.pt")
-    argv = [a.format(bad=tmp_path / "bad.pt", wrong=tmp_path / "wrong.pt") for a in argv]
+    rf = write_constant_policy(str(tmp_path / "rf.pt"))
+    data = (tmp_path / "rf.pt").read_bytes()
+    (tmp_path / "cut.pt").write_bytes(data[: len(data) // 2])  # truncated
+    ck = torch.load(rf, weights_only=True)
+    ck["infos"]["resloco"]["schema"] = 99
+    torch.save(ck, tmp_path / "newer.pt")
+    files = {k: tmp_path / f"{k}.pt" for k in ("bad", "wrong", "rf", "cut", "newer")}
+    files["rd"] = "checkpoints/res_dynamics/checkpoint.pt"
+    argv = [a.format(**files) for a in argv]
     code = main([*argv, "--duration", "0.05", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip()
     assert code == 2, err
@@ -113,3 +128,27 @@ def test_an_output_that_cannot_be_written_is_a_one_line_error(capsys, tmp_path):
     err = capsys.readouterr().err.strip()
     assert code == 2, err
     assert len(err.splitlines()) == 1 and str(blocker) in err
+
+
+class _Payload:
+    """Pickles to a call that would create a marker file when unpickled."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        import pathlib
+
+        return (pathlib.Path.touch, (pathlib.Path(self.marker),))
+
+
+def test_a_checkpoint_that_runs_code_on_load_is_refused_without_running_it(capsys, tmp_path):
+    import torch
+
+    marker = tmp_path / "pwned"
+    torch.save({"actor_state_dict": {}, "x": _Payload(marker)}, tmp_path / "evil.pt")
+    code = main(["run", "--controller", "res-all", "--policy", str(tmp_path / "evil.pt"), "--duration", "0.05",
+                 "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "not a safe one" in err, err
+    assert not marker.exists()

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from resloco.checkpoints import load_checkpoint, stamp
 from resloco.experiments.report import atomic_write, git_revision, write_csv_rows, write_json
 from resloco.learn.dataset import dataset_size, load_dataset
 from resloco.residual.learned import F_DIM, F_SLOT, OBS_RD_DIM, make_net
@@ -210,7 +211,7 @@ def fit_rd(cfg: FitConfig, out: str, resume: bool = False, progress: bool = True
     rows_log: list[dict] = []
     start_epoch, best, stale = 0, float("inf"), 0
     if resume:
-        ck = torch.load(last_path, weights_only=False, map_location="cpu")
+        ck = load_checkpoint(last_path, "--resume checkpoint", ("state_dict", "optimizer", "epoch"), kind="pi_rd")
         net.load_state_dict(ck["state_dict"])
         opt.load_state_dict(ck["optimizer"])
         start_epoch, best, stale, rows_log = ck["epoch"] + 1, ck["best"], ck["stale"], ck["curve"]
@@ -223,7 +224,8 @@ def fit_rd(cfg: FitConfig, out: str, resume: bool = False, progress: bool = True
     def save(path: str, epoch: int) -> None:
         payload = {"state_dict": net.state_dict(), "history": cfg.history, "hidden_dims": list(cfg.hidden_dims),
                    "optimizer": opt.state_dict(), "epoch": epoch, "best": best, "stale": stale, "curve": rows_log,
-                   "components": COMPONENTS, "obs_rd_dim": OBS_RD_DIM, "feedback": cfg.feedback}
+                   "components": COMPONENTS, "obs_rd_dim": OBS_RD_DIM, "feedback": cfg.feedback,
+                   "resloco": stamp("pi_rd")}
         atomic_write(path, lambda tmp: torch.save(payload, tmp))
 
     bar = None
@@ -269,7 +271,7 @@ def fit_rd(cfg: FitConfig, out: str, resume: bool = False, progress: bool = True
         bar.close()
 
     # held-out metrics of the best network
-    best_ck = torch.load(best_path, weights_only=False, map_location="cpu")
+    best_ck = load_checkpoint(best_path, "best checkpoint", ("state_dict",), kind="pi_rd")
     net.load_state_dict(best_ck["state_dict"])
     net.eval()
     with torch.inference_mode():

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from resloco.checkpoints import load_checkpoint, stamp
 from resloco.experiments.report import atomic_write, git_revision, write_csv_rows, write_json
 from resloco.learn.env import EnvConfig, ResidualFootstepEnv, obs_dict
 from resloco.learn.workers import cpu_since
@@ -259,7 +260,7 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
     if resume:  # fresh episodes after a restart rather than a replay of the first ones
         from dataclasses import replace
 
-        start_guess = int(torch.load(ckpt, weights_only=False, map_location="cpu")["iter"]) + 1
+        start_guess = int(_load_run(ckpt)["iter"]) + 1
         cfg = replace(cfg, env=replace(cfg.env, seed=cfg.env.seed + 7919 * start_guess))
     level = cfg.curriculum.start if cfg.curriculum.enabled else 1.0
     if resume:
@@ -274,7 +275,9 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
     env.obs_now = env.get_observations()
     start = 0
     if resume:
-        runner.load(ckpt)
+        ck = _load_run(ckpt)
+        runner.alg.load(ck, None, True)
+        runner.current_learning_iteration = int(ck["iter"])
         start = runner.current_learning_iteration + 1
         if cfg.ppo.schedule == "fixed":  # the configured rate, not the one saved with the optimizer
             for g in runner.alg.optimizer.param_groups:
@@ -505,7 +508,13 @@ def _validate(runner, cfg: TrainConfig, out: str, it: int) -> dict:
 
 def _save(runner, path: str, it: int) -> None:
     runner.current_learning_iteration = it
-    atomic_write(path, lambda tmp: runner.save(tmp))
+    atomic_write(path, lambda tmp: runner.save(tmp, infos={"resloco": stamp("pi_rf")}))
+
+
+def _load_run(path: str) -> dict:
+    """A training checkpoint (``checkpoint.pt`` of a run folder), loaded safely."""
+    return load_checkpoint(path, "--resume checkpoint", ("actor_state_dict", "critic_state_dict",
+                                                          "optimizer_state_dict", "iter"), kind="pi_rf")
 
 
 def _write_curve(path: str, rows: list[dict]) -> None:

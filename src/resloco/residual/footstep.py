@@ -61,7 +61,7 @@ class PolicyFootstepResidual:
         from resloco.checkpoints import load_checkpoint
 
         sd = load_checkpoint(checkpoint, "policy checkpoint", ("actor_state_dict",),
-                             "train one with `resloco train`")["actor_state_dict"]
+                             "train one with `resloco train`", kind="pi_rf")["actor_state_dict"]
         layers, dims = [], [NUM_OBS, *hidden_dims]
         for i in range(len(hidden_dims)):
             layers += [torch.nn.Linear(dims[i], dims[i + 1]), torch.nn.LeakyReLU()]
@@ -116,5 +116,7 @@ def write_constant_policy(path: str, phase_action: float = 0.0, foothold_action=
     last = f"mlp.{2 * (len(dims) - 2)}.bias"
     sd[last][:12] = torch.tensor(list(foothold_action) * 4, dtype=torch.float32)
     sd[last][12:16] = phase_action
-    torch.save({"actor_state_dict": sd}, path)
+    from resloco.checkpoints import stamp
+
+    torch.save({"actor_state_dict": sd, "infos": {"resloco": stamp("pi_rf")}}, path)
     return path

@@ -98,7 +98,7 @@ def load_net(path: str):
     from resloco.checkpoints import load_checkpoint
 
     ck = load_checkpoint(path, "residual-dynamics checkpoint", ("state_dict", "history", "hidden_dims"),
-                         "train one with `resloco fit-rd`")
+                         "train one with `resloco fit-rd`", kind="pi_rd")
     width = int(ck.get("obs_rd_dim", ck["state_dict"]["in_mean"].numel() // (int(ck["history"]) + 1)))
     if width != OBS_RD_DIM:
         raise ValueError(f"residual-dynamics checkpoint {path!r} takes {width}-wide o_RD frames; this version "
