@@ -35,7 +35,7 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("run", help="simulate one episode and write summary.json, traces, plots")
-    r.add_argument("--controller", default="vanilla-mpc", help="vanilla-mpc | res-dyn | res-all | res-const")
+    r.add_argument("--controller", default="vanilla-mpc", help="vanilla-mpc | res-dyn | res-all | res-const | resdyn-window")
     r.add_argument("--policy", default=None, help="res-all: π_RF checkpoint (default: the shipped one)")
     r.add_argument("--rd", default="analytic", help="residual dynamics: analytic | learned (π_RD)")
     r.add_argument("--rd-checkpoint", default=None, help="--rd learned: π_RD checkpoint (default: the shipped one)")

@@ -8,9 +8,11 @@ from __future__ import annotations
 from resloco.control.controller import Controller, ControllerConfig
 from resloco.residual.dynamics import SOURCES, AnalyticResidual
 
-CONTROLLERS = ("vanilla-mpc", "res-dyn", "res-all", "res-const")
-"""Available now; the ablation variants arrive later. ``res-const`` is res-dyn with the best constant
-footstep residual (``BEST_CONSTANT_PHASE``, zero footholds): the reference a trained π_RF must beat."""
+CONTROLLERS = ("vanilla-mpc", "res-dyn", "res-all", "res-const", "resdyn-window")
+"""Available now; the learned ablation variants arrive later. ``res-const`` is res-dyn with the best
+constant footstep residual (``BEST_CONSTANT_PHASE``, zero footholds): the reference a trained π_RF must
+beat. ``resdyn-window`` is the nominal MPC with the online sliding-window residual
+(:mod:`resloco.residual.window`) instead of the filtered analytic one."""
 BEST_CONSTANT_PHASE = 0.75
 """Phase action of ``res-const`` (1.45x the nominal gait rate): the best of the constant phase actions
 0, 0.25, 0.5, 0.75, 1 on the validation episodes (``benchmarks/constant_phase_sweep.py``,
@@ -55,6 +57,10 @@ def make_controller(name: str, num_envs: int, cfg: ControllerConfig = Controller
         from resloco.residual.footstep import ConstantFootstepResidual
 
         ctl.footstep_policy = ConstantFootstepResidual(num_envs, phase_action=BEST_CONSTANT_PHASE)
+    if name == "resdyn-window":
+        from resloco.residual.window import WindowResidual
+
+        ctl.rd = WindowResidual(num_envs, ctl.mass, ctl.inertia_b, dt=cfg.dt)
     if name in ("res-dyn", "res-all", "res-const"):
         analytic = learned = None
         if rd in ("analytic", "analytic+learned"):
