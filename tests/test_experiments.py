@@ -130,3 +130,54 @@ def test_push_reactions_measure_the_stance_change_and_the_foothold_residual():
     assert p["stance_change"] == pytest.approx(0.2 / 0.3 - 1.0)
     assert p["max_dp_xy"] == pytest.approx(0.05)
     assert r["rms_dp_xy_A"] == 0.0
+
+
+def test_payload_cells_read_m_p_as_the_trunk_total_mass():
+    from resloco.experiments.ablation import ablation_set, payload_for, table3_train_ranges, trunk_mass
+
+    m = trunk_mass()
+    assert m == pytest.approx(5.204, abs=0.01)
+    assert payload_for(1.75) == pytest.approx(0.75 * m) and payload_for(1.0, trunk=4.0) == 0.0
+    eps = ablation_set(2.0, n=3)
+    assert all(e.world.payload_mass == pytest.approx(m) for e in eps)
+    assert all(e.world.terrain.kind == "rough" and e.world.terrain.height == 0.2 for e in eps)
+    assert all(e.cmd == (1.0, 0.0, 1.0) for e in eps)
+    # the cells share their draws: only the payload differs
+    other = ablation_set(1.75, n=3)
+    assert [e.world.friction for e in eps] == [e.world.friction for e in other]
+    r = table3_train_ranges()
+    assert r.payload_mass == pytest.approx((-0.1 * m, 0.8 * m)) and r.bumpiness == (0.0, 0.2)
+
+
+def test_ablation_and_weights_quick_modes_write_their_tables(tmp_path):
+    import json
+
+    from resloco.cli import main
+
+    out = tmp_path / "ab"
+    code = main(["experiment", "ablation", "--quick", "--episodes", "2", "--controllers", "vanilla-mpc,resdyn-window",
+                 "--jobs", "1", "--out", str(out)])
+    assert code == 0
+    md = (out / "table3.md").read_text()
+    assert "| vanilla-mpc |" in md and "0.314 (41%)" in md and "slope median" in md
+    res = json.loads((out / "ablation.json").read_text())
+    assert set(res["cells"]) == {"1.75", "2", "2.25"}
+    for cell in res["cells"].values():
+        assert len(cell["stats"]["resdyn-window"]["episodes"]) == 2
+    out = tmp_path / "w"
+    code = main(["experiment", "weights", "--quick", "--episodes", "1", "--controllers", "vanilla-mpc", "--jobs", "1",
+                 "--out", str(out)])
+    assert code == 0
+    grid = json.loads((out / "weights.json").read_text())["grid"]["vanilla-mpc"]
+    assert len(grid) == 9 and (out / "fig5.png").stat().st_size > 0
+
+
+def test_episode_mpc_weights_reach_the_mpc():
+    from resloco.experiments.episode import EpisodeConfig, run_episodes
+
+    base = EpisodeConfig(cmd=(0.5, 0.0, 0.0), duration=1.5)
+    a = run_episodes([base, EpisodeConfig(cmd=(0.5, 0.0, 0.0), duration=1.5, mpc_weights=(30, 30, 0.1, 0.1))])
+    # the same episode with other weights plans other forces
+    assert not np.allclose(a[0]["trace"]["u"], a[1]["trace"]["u"])
+    one = run_episodes([base])[0]
+    np.testing.assert_allclose(one["trace"]["u"], a[0]["trace"]["u"], atol=1e-9)

@@ -6,6 +6,7 @@ import argparse
 import json
 import os
 import sys
+from dataclasses import replace
 
 import numpy as np
 
@@ -35,7 +36,8 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("run", help="simulate one episode and write summary.json, traces, plots")
-    r.add_argument("--controller", default="vanilla-mpc", help="vanilla-mpc | res-dyn | res-all | res-const | resdyn-window")
+    r.add_argument("--controller", default="vanilla-mpc",
+                   help="vanilla-mpc | res-dyn | res-all | res-const | resdyn-window")
     r.add_argument("--policy", default=None, help="res-all: π_RF checkpoint (default: the shipped one)")
     r.add_argument("--rd", default="analytic", help="residual dynamics: analytic | learned (π_RD)")
     r.add_argument("--rd-checkpoint", default=None, help="--rd learned: π_RD checkpoint (default: the shipped one)")
@@ -66,12 +68,22 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--no-video", action="store_true")
 
     x = sub.add_parser("experiment",
-                       help="named, seeded experiments: nominal | robustness | sweep | rd-compare | factors")
-    x.add_argument("name", help="nominal | robustness | sweep | rd-compare | factors")
+                       help="named, seeded experiments: nominal | robustness | sweep | rd-compare | factors | "
+                            "ablation | weights")
+    x.add_argument("name", help="nominal | robustness | sweep | rd-compare | factors | ablation (Table III) | "
+                                "weights (Fig. 5)")
     x.add_argument("--controllers", default=None,
                    help="factors (default vanilla-mpc,res-dyn) and robustness (default vanilla-mpc,res-dyn,res-all): "
                         "comma-separated controller[:rd[:estimator]], e.g. res-all:learned:kf")
-    x.add_argument("--episodes", type=int, default=50, help="factors: held-out episodes")
+    x.add_argument("--episodes", type=int, default=None,
+                   help="episodes per cell: factors (default 50), ablation (100), weights (10)")
+    x.add_argument("--quick", action="store_true",
+                   help="ablation, weights: 4 episodes of 3 s per cell (a check that the protocol runs)")
+    x.add_argument("--jobs", type=int, default=2, help="ablation, weights: processes")
+    x.add_argument("--trunk-mass", type=float, default=None,
+                   help="ablation: M of the payload cells M_p = k·M (kg; default the model's trunk, 5.2)")
+    x.add_argument("--extra-policy", action="append", default=[],
+                   help="weights: NAME=CKPT, one more panel running that π_RF checkpoint as res-all (repeatable)")
     x.add_argument("--rd-checkpoint", default=None,
                    help="rd-compare, robustness: π_RD checkpoint (default: the shipped one)")
     x.add_argument("--estimator", default="kf", help="rd-compare: state fed to π_RD: kf | ground-truth")
@@ -125,6 +137,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="draw the MPC's cost weights per episode (w_p, w_phi in [10, 30], w_v, w_omega in "
                         "[0.1, 0.3]) and apply them to that episode's MPC (default: on, the paper's model)")
     t.add_argument("--resume", action="store_true")
+    t.add_argument("--preset", default="table1",
+                   help="randomisation ranges: table1 (the paper's Table I; default) | table3 (Table I with the "
+                        "ablation's payload M_p in [0.9, 1.8]M and h_env in [0, 0.2] m)")
     t.add_argument("--init-std", type=float, default=None,
                    help="initial noise of the twelve foothold actions (default: PPOConfig's, 0.15)")
     t.add_argument("--phase-std", type=float, default=None,
@@ -225,7 +240,6 @@ def cmd_run(a) -> int:
     world = _world_from_args(a)
     ep = EpisodeConfig(world=world, cmd=_floats(a.cmd, 3, "--cmd"), duration=_positive(a.duration, "--duration"),
                        seed=a.seed)
-    from dataclasses import replace
 
     from resloco.control.controller import ControllerConfig
 
@@ -251,7 +265,7 @@ def cmd_demo(a) -> int:
     return 0
 
 
-EXPERIMENTS = ("nominal", "robustness", "sweep", "rd-compare", "factors")
+EXPERIMENTS = ("nominal", "robustness", "sweep", "rd-compare", "factors", "ablation", "weights")
 
 
 def cmd_experiment(a) -> int:
@@ -302,9 +316,37 @@ def cmd_experiment(a) -> int:
         names = [c for c in (a.controllers or "vanilla-mpc,res-dyn").split(",") if c]
         for c in names:
             check_controller(c)
-        if a.episodes < 1:
-            raise ValueError(f"--episodes {a.episodes} must be >= 1")
-        factors_experiment(out, controllers=tuple(names), n=a.episodes, policy=a.policy)
+        n = 50 if a.episodes is None else a.episodes
+        if n < 1:
+            raise ValueError(f"--episodes {n} must be >= 1")
+        factors_experiment(out, controllers=tuple(names), n=n, policy=a.policy)
+    elif a.name in ("ablation", "weights"):
+        from resloco.experiments import ablation as ab
+        from resloco.experiments.evaluate import parse_variant
+
+        n = (4 if a.quick else 100 if a.name == "ablation" else 10) if a.episodes is None else a.episodes
+        if n < 1:
+            raise ValueError(f"--episodes {n} must be >= 1")
+        if a.jobs < 1:
+            raise ValueError(f"--jobs {a.jobs} must be >= 1")
+        names = None if a.controllers is None else [c.strip() for c in a.controllers.split(",") if c.strip()]
+        for c in names or ():
+            parse_variant(c)
+        duration = 3.0 if a.quick else _positive(str(a.duration), "--duration")
+        if a.name == "ablation":
+            if a.trunk_mass is not None and not 0 < a.trunk_mass <= 50:
+                raise ValueError(f"--trunk-mass {a.trunk_mass} out of range; allowed: 0 < M <= 50 kg")
+            ab.ablation_experiment(out, controllers=names, episodes=n, policy=a.policy, jobs=a.jobs,
+                                   rd_checkpoint=a.rd_checkpoint, trunk=a.trunk_mass, duration=duration)
+        else:
+            extra = {}
+            for spec in a.extra_policy:
+                name, sep, ck = spec.partition("=")
+                if not sep or not name or not ck:
+                    raise ValueError(f"--extra-policy {spec!r} is malformed; expected NAME=CHECKPOINT")
+                extra[name] = ck
+            ab.weights_experiment(out, controllers=tuple(names or ("vanilla-mpc", "res-all")), episodes=n,
+                                  policies=extra, jobs=a.jobs, duration=duration)
     else:
         from resloco.experiments.robustness import sweep_experiment
 
@@ -327,8 +369,15 @@ def cmd_train(a) -> int:
         raise ValueError(f"--leg-loop {a.leg_loop!r} is not known; allowed: compiled, numpy")
     if a.fall_penalty is not None and not a.fall_penalty <= 0:
         raise ValueError(f"--fall-penalty {a.fall_penalty} is invalid; allowed: <= 0 (the reward of a fall tick)")
+    if a.preset not in ("table1", "table3"):
+        raise ValueError(f"--preset {a.preset!r} is not known; allowed: table1, table3")
+    ranges = RandomizationRanges()
+    if a.preset == "table3":
+        from resloco.experiments.ablation import table3_train_ranges
+
+        ranges = table3_train_ranges()
     env = EnvConfig(num_envs=a.num_envs, seed=a.seed,
-                    ranges=RandomizationRanges(randomize_mpc_weights=a.randomize_mpc_weights),
+                    ranges=replace(ranges, randomize_mpc_weights=a.randomize_mpc_weights),
                     dataset_dir=a.dataset, dataset_max_samples=a.dataset_max_samples,
                     dataset_env_stride=a.dataset_env_stride,
                     **({} if a.fall_penalty is None else {"r_fail": a.fall_penalty}),

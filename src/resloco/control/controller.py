@@ -21,7 +21,6 @@ from resloco.planning.footstep import FootstepConfig, plan_footholds, yaw_rotati
 from resloco.planning.gait import GaitConfig, GaitScheduler
 from resloco.robots import go1
 
-
 PHASE_RESIDUAL_MODES = ("shared", "per_leg")
 
 

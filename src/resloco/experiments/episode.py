@@ -48,6 +48,8 @@ class EpisodeConfig:
     cmd_ramp: float = 0.5
     """Seconds over which the command ramps in from zero after the settling time (a joystick, not a
     step); the acceleration is |cmd| / cmd_ramp."""
+    mpc_weights: tuple[float, float, float, float] | None = None
+    """MPC cost weights (w_p, w_φ, w_v, w_ω) of this episode (None: the controller config's)."""
 
 
 def check_estimator(name: str) -> str:
@@ -122,6 +124,9 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
     ctl = make_controller(controller, N, ctrl_cfg, rd=rd, rd_source=rd_source, policy=policy,
                           rd_checkpoint=rd_checkpoint)
     ctl.terrains = [e.world.terrain for e in episodes]
+    for i, e in enumerate(episodes):
+        if e.mpc_weights is not None:
+            ctl.mpc.set_weights(e.mpc_weights, np.arange(N) == i)
     pol = ctl.footstep_policy
     shadow = hasattr(ctl.rd, "shadow_value")
     measured = getattr(ctl.rd, "source", None) == "measured"

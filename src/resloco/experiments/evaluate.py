@@ -106,13 +106,21 @@ def paired_comparisons(result: dict) -> dict:
     names = list(result)
     if len(names) < 2:
         return {}
-    base = [s["success"] for s in result[names[0]]["episodes"]]
+    return paired_against(result, names[0])
+
+
+def paired_against(result: dict, base_name: str) -> dict:
+    """:func:`paired_comparisons` against the variant ``base_name`` instead of the first."""
     out = {}
-    for name in names[1:]:
-        ok = [s["success"] for s in result[name]["episodes"]]
-        a = sum(x and not y for x, y in zip(ok, base))
-        b = sum(y and not x for x, y in zip(ok, base))
-        out[name] = {"only_this": a, "only_first": b, "p_sign_test": sign_test_p(a, b)}
+    for name in (n for n in result if n != base_name):
+        out[name] = {}
+        for key, suffix in (("success", ""), ("success_strict", "_strict")):
+            base = [s[key] for s in result[base_name]["episodes"]]
+            ok = [s[key] for s in result[name]["episodes"]]
+            a = sum(x and not y for x, y in zip(ok, base))
+            b = sum(y and not x for x, y in zip(ok, base))
+            out[name].update({f"only_this{suffix}": a, f"only_first{suffix}": b,
+                              f"p_sign_test{suffix}": sign_test_p(a, b)})
     return out
 
 
@@ -162,20 +170,16 @@ def eval_markdown(result: dict, paired: dict, vx: np.ndarray, head: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-const", "res-all"), out: str = "runs/eval", seed: int = 1000,
-             n: int = 200, batch: int = 50, policy: str | None = None, rd_checkpoint: str | None = None,
-             jobs: int = 1, duration: float = 10.0, cmd_ramp: float = EVAL_CMD_RAMP,
-             disturbances: str = "none", verbose: bool = True) -> dict:
-    """Each entry of ``controllers`` is a variant "controller[:rd[:estimator]]". The set is cut into
-    batches of ``batch`` episodes; ``jobs`` > 1 runs the (variant, batch) pieces in that many processes.
-    The pieces are the same either way, so the results do not depend on ``jobs``."""
+def run_variants(controllers, eps: list[EpisodeConfig], policy: str | None = None, rd_checkpoint: str | None = None,
+                 jobs: int = 1, batch: int = 50, progress: bool = False) -> dict[str, list[dict]]:
+    """The episode summaries of every variant "controller[:rd[:estimator]]" on the episodes ``eps``, cut
+    into batches of ``batch``; ``jobs`` > 1 runs the (variant, batch) pieces in that many processes. The
+    pieces are the same either way, so the results do not depend on ``jobs``."""
     if jobs < 1:
         raise ValueError(f"jobs {jobs} must be >= 1")
     variants = [parse_variant(c) for c in controllers]
-    os.makedirs(out, exist_ok=True)
-    eps = eval_set(seed, n, duration, cmd_ramp=cmd_ramp, disturbances=disturbances)
-    bar = jobs == 1 and verbose
-    tasks = [(v, eps[i:i + batch], policy, rd_checkpoint, bar) for v in variants for i in range(0, n, batch)]
+    n = len(eps)
+    tasks = [(v, eps[i:i + batch], policy, rd_checkpoint, progress) for v in variants for i in range(0, n, batch)]
     if jobs == 1:
         parts = [_run_batch(t) for t in tasks]
     else:
@@ -185,9 +189,25 @@ def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-const", "res-all"), out
         with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
             parts = list(pool.map(_run_batch, tasks))
     per_variant = len(range(0, n, batch))
+    return {spec: [s for part in parts[k * per_variant:(k + 1) * per_variant] for s in part]
+            for k, spec in enumerate(controllers)}
+
+
+def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-const", "res-all"), out: str = "runs/eval", seed: int = 1000,
+             n: int = 200, batch: int = 50, policy: str | None = None, rd_checkpoint: str | None = None,
+             jobs: int = 1, duration: float = 10.0, cmd_ramp: float = EVAL_CMD_RAMP,
+             disturbances: str = "none", verbose: bool = True) -> dict:
+    """Each entry of ``controllers`` is a variant "controller[:rd[:estimator]]". The set is cut into
+    batches of ``batch`` episodes; ``jobs`` > 1 runs the (variant, batch) pieces in that many processes.
+    The pieces are the same either way, so the results do not depend on ``jobs``."""
+    if jobs < 1:
+        raise ValueError(f"jobs {jobs} must be >= 1")
+    os.makedirs(out, exist_ok=True)
+    eps = eval_set(seed, n, duration, cmd_ramp=cmd_ramp, disturbances=disturbances)
+    runs = run_variants(controllers, eps, policy=policy, rd_checkpoint=rd_checkpoint, jobs=jobs, batch=batch,
+                        progress=jobs == 1 and verbose)
     vx = np.array([abs(e.cmd[0]) for e in eps])
-    result = {spec: variant_stats([s for part in parts[k * per_variant:(k + 1) * per_variant] for s in part], vx)
-              for k, spec in enumerate(controllers)}
+    result = {spec: variant_stats(runs[spec], vx) for spec in controllers}
     paired = paired_comparisons(result)
     write_json(os.path.join(out, "eval.json"), {**result, "_paired": paired} if paired else result)
     head = (f"Held-out set: {n} episodes (seed {seed}) of {duration:g} s drawn from Table I, "

@@ -249,8 +249,8 @@ def _reactions_md(react: dict) -> str:
     lines = ["", f"Footstep residual's reaction to each push (paper Fig. 4), within {REACTION_WINDOW:g} s of its "
              "start: shortest stance against phase A's median, and largest |δp_xy| of any leg; phase A: RMS "
              "|δp_xy| and mean phase residual per tick.", "",
-             "| controller | stance A (s) | RMS \|δp_xy\| A (cm) | δΦ A | "
-             + " | ".join(f"push {i + 1}: stance, max \|δp_xy\| (cm)" for i in range(n)) + " |",
+             r"| controller | stance A (s) | RMS \|δp_xy\| A (cm) | δΦ A | "
+             + " | ".join(rf"push {i + 1}: stance, max \|δp_xy\| (cm)" for i in range(n)) + " |",
              "| --- " * (4 + n) + "|"]
     for name, r in react.items():
         cells = [f"{100 * p['stance_change']:+.0f} %, {100 * p['max_dp_xy']:.1f}"
