@@ -72,3 +72,16 @@ def test_constant_policy_checkpoint_rejects_out_of_range_actions(tmp_path):
 
     with pytest.raises(ValueError, match="out of range"):
         write_constant_policy(str(tmp_path / "p.pt"), phase_action=1.5)
+
+
+def test_shipped_checkpoints_load_and_run_from_any_working_directory(tmp_path, monkeypatch):
+    from resloco.controllers import DEFAULT_POLICY, DEFAULT_RD
+    from resloco.experiments.episode import EpisodeConfig, run_episodes
+
+    monkeypatch.chdir(tmp_path)
+    ep = EpisodeConfig(cmd=(0.5, 0.0, 0.0), duration=1.5)
+    for ctl, rd in (("res-all", "analytic"), ("res-dyn", "learned")):
+        s = run_episodes([ep], controller=ctl, rd=rd)[0]
+        assert s["summary"]["success"], (ctl, rd)
+        assert s["trace"]["v_h"][-30:, 0].mean() > 0.2  # it walks
+    assert DEFAULT_POLICY.startswith("/") and DEFAULT_RD.startswith("/")

@@ -1,9 +1,11 @@
-"""Controllers by name (DESIGN §4): the nominal controller composed with residual modules.
+"""Controllers by name: the nominal controller composed with residual modules.
 
 This sits above ``control`` and ``residual`` and below ``learn`` and ``experiments``, which both build
 controllers by name."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 from resloco.control.controller import Controller, ControllerConfig
 from resloco.residual.dynamics import SOURCES, AnalyticResidual
@@ -17,9 +19,16 @@ BEST_CONSTANT_PHASE = 0.75
 """Phase action of ``res-const`` (1.45x the nominal gait rate): the best of the constant phase actions
 0, 0.25, 0.5, 0.75, 1 on the validation episodes (``benchmarks/constant_phase_sweep.py``,
 ``results/constant_phase_sweep.md``)."""
-DEFAULT_POLICY = "checkpoints/res_footstep/checkpoint.pt"
+def shipped(rel: str) -> str:
+    """A shipped file: ``rel`` under the repository this package is installed from (an editable install),
+    else ``rel`` relative to the working directory."""
+    path = Path(__file__).resolve().parents[2] / rel
+    return str(path) if path.exists() else rel
+
+
+DEFAULT_POLICY = shipped("checkpoints/res_footstep/checkpoint.pt")
 """π_RF used by res-all unless another checkpoint is given."""
-DEFAULT_RD = "checkpoints/res_dynamics/checkpoint.pt"
+DEFAULT_RD = shipped("checkpoints/res_dynamics/checkpoint.pt")
 """π_RD used by ``rd="learned"`` unless another checkpoint is given."""
 RD_KINDS = ("analytic", "learned", "analytic+learned")
 """Residual-dynamics implementations: the filtered analytic residual (privileged: needs the true state

@@ -1,5 +1,5 @@
 """Closed-loop episodes: N worlds + one batched controller (+ optional estimator), with traces and the
-summary metrics of DESIGN.md §5.
+summary metrics (``docs/design.md``, "Metrics").
 
 Metric definitions (refinements written down here):
 - ``rms_vel_error`` = sqrt(mean_t (e_vx² + e_vy² + e_ωz²)), v of the trunk in the yaw-aligned frame,
@@ -12,7 +12,7 @@ Metric definitions (refinements written down here):
 - A fall: a trunk, hip or thigh geom touches the ground, |roll| or |pitch| > 1 rad, or the trunk origin
   lower than half the nominal height above the terrain under it. Checked at 100 Hz. A calf (shin) that
   brushes a step edge while the robot stays up is not a fall; ``success_strict`` also counts it
-  (DESIGN's literal "any non-foot body"), and ``shin_contact_time`` says when it first happened.
+  (the literal "any non-foot body"), and ``shin_contact_time`` says when it first happened.
 """
 
 from __future__ import annotations
@@ -116,7 +116,7 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
                  rd_source: str = "commanded", policy: str | None = None,
                  rd_checkpoint: str | None = None) -> list[dict]:
     """Run all episodes as one batch (same duration: the longest; shorter ones stop early).
-    Returns one result dict per episode: ``summary`` (DESIGN §5 keys) and ``trace`` (arrays) if recorded."""
+    Returns one result dict per episode: ``summary`` (the metrics above) and ``trace`` (arrays) if recorded."""
     check_controller(controller)
     N = len(episodes)
     sim = BatchSim([e.world for e in episodes])

@@ -12,7 +12,7 @@ The controller decides when they take effect (``ControllerConfig.hold_foothold_r
 before it lifts off, and the mean phase residual is taken at each contact switch for the whole segment.
 The z components are unused while the controller sets footholds on the height map (the default).
 
-Observation, actor (113), DESIGN §1: command (3), roll/pitch (yaw zeroed) (3), body rate (3), joint
+Observation, actor (113), as the paper lists it: command (3), roll/pitch (yaw zeroed) (3), body rate (3), joint
 positions and velocities at k, k−1, k−2 (72), heuristic footholds in the yaw-aligned frame relative to
 the trunk (12), phases (4), planned contact flags (4), joint torques (12). The critic gets these and
 ``NUM_PRIVILEGED`` more (:meth:`ResidualFootstepEnv._privileged`): what a simulator knows and a robot

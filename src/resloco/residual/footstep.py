@@ -1,7 +1,7 @@
 """The residual footstep module π_RF: its observation (shared by training and deployment) and a
 checkpoint-backed policy that sets the controller's foothold and phase residuals at 100 Hz.
 
-Observation (113), DESIGN §1: command (3), roll/pitch (yaw zeroed: heading carries no information)
+Observation (113), as the paper lists it: command (3), roll/pitch (yaw zeroed: heading carries no information)
 (3), body rate (3), joint positions and velocities at k, k−1, k−2 (72), heuristic footholds in the
 yaw-aligned frame relative to the trunk (12), phases (4), planned contact flags (4), joint torques (12).
 Action (16) in [−1, 1]: δp_res = a[0:12]·dp_scale (yaw-aligned frame), δΦ_res = a[12:16]·dphi_scale.
