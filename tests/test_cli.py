@@ -152,3 +152,13 @@ def test_a_checkpoint_that_runs_code_on_load_is_refused_without_running_it(capsy
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and "not a safe one" in err, err
     assert not marker.exists()
+
+
+def test_demo_runs_end_to_end_in_quick_mode(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--quick", "--no-video", "--out", str(out)]) == 0
+    md = (out / "table2.md").read_text()
+    for name in ("vanilla-mpc", "res-dyn", "res-all"):
+        assert f"| {name} |" in md
+    assert (out / "fig3.png").stat().st_size > 0 and (out / "fig4.png").stat().st_size > 0
+    assert "survived" in capsys.readouterr().out

@@ -66,6 +66,7 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--course", action="store_true", help="instead: the nominal controller on flat, rough, stepped")
     d.add_argument("--duration", type=float, default=6.0, help="--course: seconds per terrain")
     d.add_argument("--no-video", action="store_true")
+    d.add_argument("--quick", action="store_true", help="the scenario only up to just after the first push")
 
     x = sub.add_parser("experiment",
                        help="named, seeded experiments: nominal | robustness | sweep | rd-compare | factors | "
@@ -261,7 +262,7 @@ def cmd_demo(a) -> int:
     if a.course:
         course(a.out if a.out != "runs/demo" else "runs/demo_course", duration=a.duration, video=not a.no_video)
     else:
-        demo(a.out, video=not a.no_video, policy=a.policy)
+        demo(a.out, video=not a.no_video, policy=a.policy, quick=a.quick)
     return 0
 
 

@@ -17,8 +17,8 @@ from resloco.sim.world import WorldConfig
 COURSES = (("flat", 0.0), ("rough", 0.05), ("stepped", 0.05))
 
 
-def demo(out: str = "runs/demo", video: bool = True, policy: str | None = None) -> dict:
-    """The three controllers on the robustness scenario."""
+def demo(out: str = "runs/demo", video: bool = True, policy: str | None = None, quick: bool = False) -> dict:
+    """The three controllers on the robustness scenario (``quick``: only up to the first push)."""
     import numpy as np
 
     from resloco.controllers import DEFAULT_POLICY
@@ -29,6 +29,10 @@ def demo(out: str = "runs/demo", video: bool = True, policy: str | None = None) 
         print(f"no π_RF checkpoint at {policy or DEFAULT_POLICY}: res-all is left out (train one with `resloco train`)")
         names = names[:2]
     sc = RobustnessScenario()
+    if quick:
+        from dataclasses import replace
+
+        sc = replace(sc, duration=sc.t_pushes[0] + 0.5)
     print(f"simulating {', '.join(names)} on the robustness scenario ({sc.duration:g} s each) ...")
     rows = robustness_experiment(out, controllers=names, scenario=sc, policy=policy)
     for name, r in rows.items():
