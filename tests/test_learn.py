@@ -370,3 +370,73 @@ def test_resume_with_another_gamma_retrains_the_critic_first(tmp_path):
     with open(os.path.join(out, "curve.csv")) as f:
         steps = [int(float(r["policy_steps"])) for r in csv.DictReader(f)]
     assert steps == [8, 16, 24, 32, 40, 56]
+
+
+def test_a_worker_that_dies_is_restarted_and_the_rollout_completes():
+    import signal
+
+    from rsl_rl.runners import OnPolicyRunner
+
+    from resloco.learn.workers import ParallelEnv
+
+    cfg = TrainConfig(env=EnvConfig(num_envs=4, seed=3, ranges=FLAT), ppo=PPOConfig(num_steps_per_env=4))
+    env = ParallelEnv(cfg.env, workers=2)
+    try:
+        runner = OnPolicyRunner(env, cfg.ppo.rsl_rl(), log_dir=None, device="cpu")
+        env.rollout(runner.alg.actor, runner.alg.critic, 4)
+        os.kill(env.procs[1].pid, signal.SIGKILL)  # dies between two rollouts
+        env.procs[1].join(timeout=10)
+        with pytest.warns(RuntimeWarning, match="worker 1 died"):
+            r = env.rollout(runner.alg.actor, runner.alg.critic, 4)
+        assert env.restarts == 1 and env.procs[1].is_alive()
+        assert r["obs"].shape == (4, 4, NUM_OBS + NUM_PRIVILEGED) and np.isfinite(r["rewards"]).all()
+        env.set_level(0.5)  # the restarted worker takes commands
+        os.kill(env.procs[0].pid, signal.SIGKILL)  # and one that dies before a sync step
+        env.procs[0].join(timeout=10)
+        with pytest.warns(RuntimeWarning, match="worker 0 died"):
+            obs, rew, done, extras = env.step(torch.zeros(4, NUM_ACTIONS))
+        assert env.restarts == 2
+        assert done[:2].all() and extras["time_outs"][:2].all() and not done[2:].any()
+        assert len(env.timing_summary()) == 2
+    finally:
+        env.close()
+
+
+def test_a_killed_training_resumes_from_its_last_checkpoint(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    args = [sys.executable, "-m", "resloco.cli", "train", "--out", str(out), "--num-envs", "2", "--workers", "1",
+            "--steps-per-env", "8", "--save-every", "2", "--val-every", "0", "--critic-warmup", "1"]
+    proc = subprocess.Popen([*args, "--iterations", "400"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        t0 = time.time()
+        while time.time() - t0 < 240:  # until the second checkpoint is on disk
+            if (out / "curve.csv").exists() and len((out / "curve.csv").read_text().splitlines()) >= 5:
+                break
+            time.sleep(0.2)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    ck = torch.load(out / "checkpoint.pt", weights_only=True)
+    done = int(ck["iter"]) + 1
+    assert 4 <= done < 400 and "rng" in ck["infos"]
+    with open(out / "curve.csv") as f:
+        assert len(list(csv.DictReader(f))) == done  # the curve is written with the checkpoint
+    count = float(ck["actor_state_dict"]["obs_normalizer.count"])
+    r = subprocess.run([*args, "--iterations", str(done + 2), "--resume"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    with open(out / "curve.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(x["iteration"]) for x in rows] == list(range(done + 2))
+    steps = [int(float(x["policy_steps"])) for x in rows]
+    assert steps == sorted(steps) and steps[-1] == (done + 2) * 16
+    ck2 = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert float(ck2["actor_state_dict"]["obs_normalizer.count"]) > count  # the normaliser went on
+    assert not torch.equal(ck2["infos"]["rng"]["torch"], ck["infos"]["rng"]["torch"])

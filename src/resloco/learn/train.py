@@ -278,6 +278,9 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
         ck = _load_run(ckpt)
         runner.alg.load(ck, None, True)
         runner.current_learning_iteration = int(ck["iter"])
+        rng = (ck.get("infos") or {}).get("rng")
+        if rng is not None:  # the shuffles and samples go on, not from the seed again
+            _set_rng_state(rng)
         start = runner.current_learning_iteration + 1
         if cfg.ppo.schedule == "fixed":  # the configured rate, not the one saved with the optimizer
             for g in runner.alg.optimizer.param_groups:
@@ -338,6 +341,7 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
             stat_keys = ("update_s", "kl", "clip_fraction", "learning_rate", "std_foothold", "std_phase")
             rows.append({"iteration": it, "policy_steps": steps_before + steps_per_it,
                          "steps_per_s": steps_per_it / dt, **stats, "fall_hazard": hazard, "level": level,
+                         "worker_restarts": getattr(env.env, "restarts", 0),
                          **{k: losses[k] for k in stat_keys},
                          **{f"loss_{k}": float(v) for k, v in losses.items() if k not in stat_keys}})
             update_total += losses["update_s"]
@@ -508,7 +512,21 @@ def _validate(runner, cfg: TrainConfig, out: str, it: int) -> dict:
 
 def _save(runner, path: str, it: int) -> None:
     runner.current_learning_iteration = it
-    atomic_write(path, lambda tmp: runner.save(tmp, infos={"resloco": stamp("pi_rf")}))
+    infos = {"resloco": stamp("pi_rf"), "rng": _rng_state()}
+    atomic_write(path, lambda tmp: runner.save(tmp, infos=infos))
+
+
+def _rng_state() -> dict:
+    """The main process's torch and numpy random states (mini-batch shuffles, sampling), as tensors."""
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    return {"torch": torch.get_rng_state(), "numpy_keys": torch.from_numpy(keys.astype(np.int64)),
+            "numpy_pos": int(pos), "numpy_has_gauss": int(has_gauss), "numpy_cached": float(cached)}
+
+
+def _set_rng_state(st: dict) -> None:
+    torch.set_rng_state(st["torch"])
+    np.random.set_state(("MT19937", st["numpy_keys"].numpy().astype(np.uint32), st["numpy_pos"],
+                         st["numpy_has_gauss"], st["numpy_cached"]))
 
 
 def _load_run(path: str) -> dict:

@@ -141,43 +141,104 @@ class ParallelEnv(VecEnv):
         self.max_episode_length = cfg.episode_length
         self.device = device
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)
-        ctx = mp.get_context("spawn")
+        self._ctx = mp.get_context("spawn")
         self.counts = split_counts(cfg.num_envs, workers)
         self.bounds = np.cumsum([0] + self.counts)
-        self.conns, self.procs = [], []
-        for wcfg in worker_configs(cfg, workers):
-            parent, child = ctx.Pipe()
-            p = ctx.Process(target=_worker, args=(child, wcfg), daemon=True)
-            p.start()
-            self.conns.append(parent)
-            self.procs.append(p)
-        self.obs = np.concatenate([c.recv() for c in self.conns], axis=0)
+        self.configs = worker_configs(cfg, workers)
+        self.conns, self.procs = [None] * workers, [None] * workers
+        self.restarts = 0
+        """Workers that died (killed, or aborted by a MuJoCo error) and were started afresh."""
         self.level = cfg.level
+        for k in range(workers):
+            self._start(k)
+        self.obs = np.concatenate([self._first_obs(k) for k in range(workers)], axis=0)
+
+    def _start(self, k: int, attempt: int = 0) -> None:
+        """Start worker k; a restart gets a fresh seed (its episodes are not a replay) and the current level."""
+        cfg = self.configs[k]
+        if attempt:
+            cfg = replace(cfg, seed=cfg.seed + 1_000_003 * attempt, level=self.level)
+        parent, child = self._ctx.Pipe()
+        p = self._ctx.Process(target=_worker, args=(child, cfg), daemon=True)
+        p.start()
+        child.close()  # only the worker holds this end: its death ends the pipe (EOF here)
+        self.conns[k], self.procs[k] = parent, p
+
+    def _first_obs(self, k: int) -> np.ndarray:
+        return self.conns[k].recv()
+
+    def _restart(self, k: int) -> np.ndarray:
+        """Replace dead worker k by a fresh one; returns its first observation."""
+        import warnings
+
+        self.restarts += 1
+        try:
+            self.procs[k].kill()
+            self.procs[k].join(timeout=5)
+        except (OSError, ValueError, AttributeError):
+            pass
+        warnings.warn(f"training worker {k} died (exit code {self.procs[k].exitcode}); restarted it with fresh "
+                      f"episodes ({self.restarts} restart(s) so far)", RuntimeWarning, stacklevel=3)
+        self._start(k, attempt=self.restarts)
+        obs = self._first_obs(k)
+        self.obs[self.bounds[k]:self.bounds[k + 1]] = obs
+        return obs
+
+    def _call(self, k: int, msg) -> object:
+        """Send ``msg`` to worker k and return its answer; a worker that died meanwhile is restarted and
+        asked again (``_restart``)."""
+        for _ in range(3):
+            try:
+                self.conns[k].send(msg)
+                return self.conns[k].recv()
+            except (EOFError, BrokenPipeError, ConnectionResetError, OSError):
+                self._restart(k)
+        raise RuntimeError(f"training worker {k} died three times in a row on {msg[0]!r}")
 
     def get_observations(self) -> TensorDict:
         return obs_dict(self.obs.copy())
 
     def step(self, actions: torch.Tensor):
         a = actions.detach().cpu().numpy()
-        for k, c in enumerate(self.conns):
-            c.send(("step", a[self.bounds[k]:self.bounds[k + 1]]))
-        parts = [c.recv() for c in self.conns]
+        parts = [self._step_part(k, a[self.bounds[k]:self.bounds[k + 1]]) for k in range(len(self.conns))]
         self.obs = np.concatenate([p[0] for p in parts])
         rew = np.concatenate([p[1] for p in parts])
         done = np.concatenate([p[2] for p in parts])
         to = np.concatenate([p[3] for p in parts])
         self.episode_length_buf += 1
         self.episode_length_buf[torch.from_numpy(done)] = 0
-        logs = {k: float(np.mean([p[4][k] for p in parts])) for k in parts[0][4]}
+        keys = set.intersection(*(set(p[4]) for p in parts))
+        logs = {k: float(np.mean([p[4][k] for p in parts])) for k in sorted(keys)}
         return (self.get_observations(), torch.from_numpy(rew), torch.from_numpy(done),
                 {"time_outs": torch.from_numpy(to), "log": logs})
 
+    def _step_part(self, k: int, a: np.ndarray):
+        """Worker k's step; if it died, its envs start afresh: their step ends the episodes as time-outs."""
+        try:
+            self.conns[k].send(("step", a))
+            return self.conns[k].recv()
+        except (EOFError, BrokenPipeError, ConnectionResetError, OSError):
+            obs = self._restart(k)
+            n = obs.shape[0]
+            return obs, np.zeros(n, np.float32), np.ones(n, bool), np.ones(n, bool), {}
+
     def rollout(self, actor, critic, num_steps: int) -> dict:
-        """An async rollout (:func:`collect`) in every worker at once, joined along the env axis."""
+        """An async rollout (:func:`collect`) in every worker at once, joined along the env axis. A worker
+        that dies is restarted and runs its share again from fresh episodes."""
         actor, critic = _policy_copy(actor), _policy_copy(critic)
+        msg = ("rollout", (actor, critic, num_steps))
         for c in self.conns:
-            c.send(("rollout", (actor, critic, num_steps)))
-        parts = [c.recv() for c in self.conns]
+            try:
+                c.send(msg)
+            except (BrokenPipeError, ConnectionResetError, OSError):
+                pass  # answered by _call below
+        parts = []
+        for k in range(len(self.conns)):
+            try:
+                parts.append(self.conns[k].recv())
+            except (EOFError, BrokenPipeError, ConnectionResetError, OSError):
+                self._restart(k)
+                parts.append(self._call(k, msg))
         out = {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0] if k not in ("dist", "last_obs")}
         out["dist"] = tuple(np.concatenate(ps, axis=1) for ps in zip(*[p["dist"] for p in parts]))
         out["last_obs"] = np.concatenate([p["last_obs"] for p in parts], axis=0)
@@ -188,16 +249,17 @@ class ParallelEnv(VecEnv):
         return out
 
     def set_level(self, level: float) -> None:
-        for c in self.conns:
-            c.send(("level", float(level)))
         self.level = float(level)
+        for k, c in enumerate(self.conns):
+            try:
+                c.send(("level", float(level)))
+            except (BrokenPipeError, ConnectionResetError, OSError):
+                self._restart(k)  # a restarted worker starts at the current level
 
     def timing_summary(self) -> list[dict]:
         """Per worker: its accumulated step times (``ResidualFootstepEnv.timing_summary``) and the wall
         time since its first step, so busy = step_s / wall_s."""
-        for c in self.conns:
-            c.send(("timing", None))
-        return [c.recv() for c in self.conns]
+        return [self._call(k, ("timing", None)) for k in range(len(self.conns))]
 
     def close(self) -> None:
         for c in self.conns:
