@@ -81,6 +81,8 @@ def _parser() -> argparse.ArgumentParser:
     x.add_argument("--quick", action="store_true",
                    help="ablation, weights: 4 episodes of 3 s per cell (a check that the protocol runs)")
     x.add_argument("--jobs", type=int, default=2, help="ablation, weights: processes")
+    x.add_argument("--ray", default=None,
+                   help="run on Ray: local (start one here) | auto (join this machine's cluster) | HOST:PORT")
     x.add_argument("--trunk-mass", type=float, default=None,
                    help="ablation: M of the payload cells M_p = k·M (kg; default the model's trunk, 5.2)")
     x.add_argument("--extra-policy", action="append", default=[],
@@ -116,6 +118,8 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--policy", default=None)
     e.add_argument("--out", default="runs/eval")
     e.add_argument("--jobs", type=int, default=1, help="processes (the results do not depend on it)")
+    e.add_argument("--ray", default=None,
+                   help="run on Ray: local (start one here) | auto (join this machine's cluster) | HOST:PORT")
     e.add_argument("--cmd-ramp", type=float, default=None,
                    help="seconds over which each command ramps in (default: the training env's, 1 s)")
     e.add_argument("--disturbances", default="none",
@@ -126,6 +130,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--iterations", type=int, default=500)
     t.add_argument("--num-envs", type=int, default=100)
     t.add_argument("--workers", type=int, default=2)
+    t.add_argument("--ray", default=None,
+                   help="run the workers as Ray actors: local | auto | HOST:PORT (default: local processes)")
     t.add_argument("--rollout", default="async",
                    help="async (each worker runs the policy on its envs for the whole rollout; default) | sync "
                         "(the main process runs the policy, every env step waits for all workers)")
@@ -338,7 +344,7 @@ def cmd_experiment(a) -> int:
             if a.trunk_mass is not None and not 0 < a.trunk_mass <= 50:
                 raise ValueError(f"--trunk-mass {a.trunk_mass} out of range; allowed: 0 < M <= 50 kg")
             ab.ablation_experiment(out, controllers=names, episodes=n, policy=a.policy, jobs=a.jobs,
-                                   rd_checkpoint=a.rd_checkpoint, trunk=a.trunk_mass, duration=duration)
+                                   rd_checkpoint=a.rd_checkpoint, trunk=a.trunk_mass, duration=duration, ray=a.ray)
         else:
             extra = {}
             for spec in a.extra_policy:
@@ -347,7 +353,7 @@ def cmd_experiment(a) -> int:
                     raise ValueError(f"--extra-policy {spec!r} is malformed; expected NAME=CHECKPOINT")
                 extra[name] = ck
             ab.weights_experiment(out, controllers=tuple(names or ("vanilla-mpc", "res-all")), episodes=n,
-                                  policies=extra, jobs=a.jobs, duration=duration)
+                                  policies=extra, jobs=a.jobs, duration=duration, ray=a.ray)
     else:
         from resloco.experiments.robustness import sweep_experiment
 
@@ -413,7 +419,7 @@ def cmd_train(a) -> int:
                             save_every=a.save_every,
                             seed=a.seed, curriculum=cur, ppo=ppo, val_every=a.val_every,
                             val_episodes=a.val_episodes, val_seed=a.val_seed,
-                            val_disturbances=a.val_disturbances), a.out, resume=a.resume, progress=True,
+                            val_disturbances=a.val_disturbances, ray=a.ray), a.out, resume=a.resume, progress=True,
                 phase_std=a.phase_std if a.resume else None, phase_shift=a.phase_bias if a.resume else 0.0,
                 reset_head=a.reset_head, freeze_hidden=a.freeze_hidden)
     print(json.dumps(res, indent=1))
@@ -431,7 +437,8 @@ def cmd_eval(a) -> int:
     if a.jobs < 1:
         raise ValueError(f"--jobs {a.jobs} must be >= 1")
     evaluate(names, out=a.out, seed=a.seed, n=a.episodes, policy=a.policy, rd_checkpoint=a.rd_checkpoint,
-             jobs=a.jobs, disturbances=a.disturbances, **({} if a.cmd_ramp is None else {"cmd_ramp": a.cmd_ramp}))
+             jobs=a.jobs, disturbances=a.disturbances, ray=a.ray,
+             **({} if a.cmd_ramp is None else {"cmd_ramp": a.cmd_ramp}))
     return 0
 
 

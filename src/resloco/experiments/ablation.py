@@ -113,7 +113,7 @@ def _cell(r: dict) -> str:
 def ablation_experiment(out: str = "runs/ablation", controllers=None, episodes: int = 100,
                         cells=PAYLOAD_CELLS, policy: str | None = None, rd_checkpoint: str | None = None,
                         jobs: int = 2, trunk: float | None = None, duration: float = 10.0,
-                        verbose: bool = True) -> dict:
+                        verbose: bool = True, ray: str | None = None) -> dict:
     """Table III: every controller at every payload cell; cells "RMS over successful episodes (success;
     strict)", the paper's beside, and paired comparisons against res-all where it is among them."""
     from resloco.controllers import CONTROLLERS, DEFAULT_POLICY
@@ -125,7 +125,8 @@ def ablation_experiment(out: str = "runs/ablation", controllers=None, episodes: 
     result = {}
     for k in cells:
         eps = ablation_set(k, episodes, duration=duration, trunk=trunk)
-        runs = run_variants(controllers, eps, policy=policy, rd_checkpoint=rd_checkpoint, jobs=jobs)
+        runs = run_variants(controllers, eps, policy=policy, rd_checkpoint=rd_checkpoint, jobs=jobs, ray=ray,
+                            batch=max(1, -(-episodes // max(jobs, 1))))
         vx = np.array([abs(e.cmd[0]) for e in eps])
         stats = {c: variant_stats(runs[c], vx) for c in controllers}
         base = "res-all" if "res-all" in stats else None
@@ -191,7 +192,7 @@ def weights_set(wp: float, wv: float, n: int = 10, seed: int = WEIGHTS_SEED, dur
 
 def weights_experiment(out: str = "runs/weights", controllers=("vanilla-mpc", "res-all"), episodes: int = 10,
                        policies: dict | None = None, jobs: int = 2, duration: float = 10.0,
-                       verbose: bool = True) -> dict:
+                       verbose: bool = True, ray: str | None = None) -> dict:
     """Fig. 5: success and RMS velocity error per (w_p,φ, w_v,ω) cell, one panel per controller.
     ``policies`` maps extra panel names to π_RF checkpoints run as res-all (e.g. one trained without
     weight randomisation)."""
@@ -205,7 +206,7 @@ def weights_experiment(out: str = "runs/weights", controllers=("vanilla-mpc", "r
             eps = weights_set(wp, wv, episodes, duration=duration)
             vx = np.array([abs(e.cmd[0]) for e in eps])
             for name, (ctl, ck) in panels.items():
-                runs = run_variants([ctl], eps, policy=ck, jobs=jobs, batch=max(1, -(-episodes // jobs)))
+                runs = run_variants([ctl], eps, policy=ck, jobs=jobs, batch=max(1, -(-episodes // jobs)), ray=ray)
                 s = variant_stats(runs[ctl], vx)
                 grid[name][f"{wp:g},{wv:g}"] = {"success_rate": s["success_rate"],
                                                 "success_rate_strict": s["success_rate_strict"],

@@ -171,23 +171,20 @@ def eval_markdown(result: dict, paired: dict, vx: np.ndarray, head: str) -> str:
 
 
 def run_variants(controllers, eps: list[EpisodeConfig], policy: str | None = None, rd_checkpoint: str | None = None,
-                 jobs: int = 1, batch: int = 50, progress: bool = False) -> dict[str, list[dict]]:
+                 jobs: int = 1, batch: int = 50, progress: bool = False, ray: str | None = None
+                 ) -> dict[str, list[dict]]:
     """The episode summaries of every variant "controller[:rd[:estimator]]" on the episodes ``eps``, cut
-    into batches of ``batch``; ``jobs`` > 1 runs the (variant, batch) pieces in that many processes. The
-    pieces are the same either way, so the results do not depend on ``jobs``."""
-    if jobs < 1:
-        raise ValueError(f"jobs {jobs} must be >= 1")
+    into batches of ``batch``; ``jobs`` > 1 runs the (variant, batch) pieces in that many processes, ``ray``
+    as Ray tasks (:class:`resloco.parallel.Backend`). The pieces are the same either way, so the results
+    do not depend on ``jobs`` or ``ray``."""
+    from resloco.parallel import Backend
+
+    backend = Backend(jobs=jobs, ray=ray)
     variants = [parse_variant(c) for c in controllers]
     n = len(eps)
-    tasks = [(v, eps[i:i + batch], policy, rd_checkpoint, progress) for v in variants for i in range(0, n, batch)]
-    if jobs == 1:
-        parts = [_run_batch(t) for t in tasks]
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
-            parts = list(pool.map(_run_batch, tasks))
+    tasks = [(v, eps[i:i + batch], policy, rd_checkpoint, progress and backend.jobs == 1 and ray is None)
+             for v in variants for i in range(0, n, batch)]
+    parts = backend.map(_run_batch, tasks)
     per_variant = len(range(0, n, batch))
     return {spec: [s for part in parts[k * per_variant:(k + 1) * per_variant] for s in part]
             for k, spec in enumerate(controllers)}
@@ -196,7 +193,7 @@ def run_variants(controllers, eps: list[EpisodeConfig], policy: str | None = Non
 def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-const", "res-all"), out: str = "runs/eval", seed: int = 1000,
              n: int = 200, batch: int = 50, policy: str | None = None, rd_checkpoint: str | None = None,
              jobs: int = 1, duration: float = 10.0, cmd_ramp: float = EVAL_CMD_RAMP,
-             disturbances: str = "none", verbose: bool = True) -> dict:
+             disturbances: str = "none", verbose: bool = True, ray: str | None = None) -> dict:
     """Each entry of ``controllers`` is a variant "controller[:rd[:estimator]]". The set is cut into
     batches of ``batch`` episodes; ``jobs`` > 1 runs the (variant, batch) pieces in that many processes.
     The pieces are the same either way, so the results do not depend on ``jobs``."""
@@ -205,7 +202,7 @@ def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-const", "res-all"), out
     os.makedirs(out, exist_ok=True)
     eps = eval_set(seed, n, duration, cmd_ramp=cmd_ramp, disturbances=disturbances)
     runs = run_variants(controllers, eps, policy=policy, rd_checkpoint=rd_checkpoint, jobs=jobs, batch=batch,
-                        progress=jobs == 1 and verbose)
+                        progress=jobs == 1 and verbose, ray=ray)
     vx = np.array([abs(e.cmd[0]) for e in eps])
     result = {spec: variant_stats(runs[spec], vx) for spec in controllers}
     paired = paired_comparisons(result)

@@ -147,6 +147,9 @@ class TrainConfig:
     val_seed: int = 2000
     """The validation set's seed (the held-out eval uses 1000, training draws its own)."""
     val_duration: float = 10.0
+    ray: str | None = None
+    """Run the workers as Ray actors on this cluster (``resloco.parallel.init_ray``: local, auto or an
+    address), and the validation as Ray tasks; None: local processes."""
     val_disturbances: str = "none"
     """``resloco eval --disturbances``: none (Table I only) or train (also pushes and payload positions)."""
 
@@ -227,10 +230,10 @@ class _StatsEnv:
 
 
 def make_env(cfg: TrainConfig):
-    if cfg.workers > 1:
+    if cfg.workers > 1 or cfg.ray is not None:
         from resloco.learn.workers import ParallelEnv
 
-        return ParallelEnv(cfg.env, workers=cfg.workers)
+        return ParallelEnv(cfg.env, workers=cfg.workers, ray=cfg.ray)
     return ResidualFootstepEnv(cfg.env)
 
 
@@ -506,7 +509,7 @@ def _validate(runner, cfg: TrainConfig, out: str, it: int) -> dict:
     res = evaluate(("res-all",), out=os.path.join(out, "val"), seed=cfg.val_seed, n=cfg.val_episodes,
                    policy=path, jobs=max(1, min(cfg.workers, cfg.val_episodes)), duration=cfg.val_duration,
                    disturbances=cfg.val_disturbances, batch=-(-cfg.val_episodes // max(1, cfg.workers)),
-                   verbose=False)
+                   verbose=False, ray=cfg.ray)
     return res["res-all"]
 
 

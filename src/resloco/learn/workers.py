@@ -31,33 +31,63 @@ except ImportError:  # pragma: no cover
     VecEnv = object  # type: ignore
 
 
+class EnvServer:
+    """One worker's slice of the envs and the commands it answers: the body of a pipe worker process
+    (:func:`_worker`) and of a Ray actor (:mod:`resloco.parallel`), so both backends run the same code."""
+
+    def __init__(self, cfg: EnvConfig):
+        torch.set_num_threads(1)
+        torch.manual_seed(cfg.seed)  # the action noise of async rollouts
+        self.env = ResidualFootstepEnv(cfg)
+        self._first_step = None
+        self._cpu0 = None
+
+    def _started(self) -> None:
+        if self._first_step is None:
+            self._first_step = time.perf_counter()
+            self._cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+
+    def first_obs(self) -> np.ndarray:
+        return self.env.obs.copy()
+
+    def step(self, actions: np.ndarray):
+        self._started()
+        obs, rew, done, extras = self.env.step(torch.from_numpy(actions))
+        return (obs["critic"].numpy(), rew.numpy(), done.numpy(), extras["time_outs"].numpy(),
+                {k: float(v) for k, v in extras["log"].items()})
+
+    def rollout(self, actor, critic, num_steps: int) -> dict:
+        self._started()
+        return collect(self.env, actor, critic, num_steps)
+
+    def level(self, level: float) -> None:
+        self.env.set_level(level)
+
+    def timing(self) -> dict:
+        alive = 0.0 if self._first_step is None else time.perf_counter() - self._first_step
+        return {**self.env.timing_summary(), "wall_s": alive, **cpu_since(self._cpu0)}
+
+    def close(self) -> None:
+        if self.env.dataset is not None:
+            self.env.dataset.flush()
+
+
 def _worker(conn, cfg: EnvConfig) -> None:
-    torch.set_num_threads(1)
-    torch.manual_seed(cfg.seed)  # the action noise of async rollouts
-    env = ResidualFootstepEnv(cfg)
-    conn.send(env.obs.copy())
-    first_step = None
-    cpu0 = None
+    """A worker process: answers (command, argument) messages with :class:`EnvServer`'s methods."""
+    server = EnvServer(cfg)
+    conn.send(server.first_obs())
     while True:
         cmd, arg = conn.recv()
-        if cmd in ("step", "rollout") and first_step is None:
-            first_step = time.perf_counter()
-            cpu0 = resource.getrusage(resource.RUSAGE_SELF)
         if cmd == "step":
-            obs, rew, done, extras = env.step(torch.from_numpy(arg))
-            conn.send((obs["critic"].numpy(), rew.numpy(), done.numpy(), extras["time_outs"].numpy(),
-                       {k: float(v) for k, v in extras["log"].items()}))
+            conn.send(server.step(arg))
         elif cmd == "rollout":
-            actor, critic, num_steps = arg
-            conn.send(collect(env, actor, critic, num_steps))
+            conn.send(server.rollout(*arg))
         elif cmd == "level":
-            env.set_level(arg)
+            server.level(arg)
         elif cmd == "timing":
-            alive = 0.0 if first_step is None else time.perf_counter() - first_step
-            conn.send({**env.timing_summary(), "wall_s": alive, **cpu_since(cpu0)})
+            conn.send(server.timing())
         elif cmd == "close":
-            if env.dataset is not None:
-                env.dataset.flush()
+            server.close()
             conn.close()
             return
 
@@ -131,8 +161,17 @@ def worker_configs(cfg: EnvConfig, workers: int) -> list[EnvConfig]:
             for k, n in enumerate(split_counts(cfg.num_envs, workers))]
 
 
+_PIPE_DEAD = (EOFError, BrokenPipeError, ConnectionResetError, OSError)
+
+
 class ParallelEnv(VecEnv):
-    def __init__(self, cfg: EnvConfig, workers: int = 2, device: str = "cpu"):
+    """The envs split over ``workers`` :class:`EnvServer` s: local worker processes behind pipes, or Ray
+    actors (``ray``: an address for :func:`resloco.parallel.init_ray`), which may sit on other nodes. A
+    worker that dies (killed, or aborted by a MuJoCo error) is restarted with fresh episodes and counted
+    in :attr:`restarts`; the request it was answering is asked again (a rollout) or ends its envs'
+    episodes as time-outs (a step)."""
+
+    def __init__(self, cfg: EnvConfig, workers: int = 2, device: str = "cpu", ray: str | None = None):
         if workers < 1 or workers > cfg.num_envs:
             raise ValueError(f"workers {workers} must be between 1 and num_envs={cfg.num_envs}")
         self.cfg = cfg
@@ -141,66 +180,133 @@ class ParallelEnv(VecEnv):
         self.max_episode_length = cfg.episode_length
         self.device = device
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)
-        self._ctx = mp.get_context("spawn")
         self.counts = split_counts(cfg.num_envs, workers)
         self.bounds = np.cumsum([0] + self.counts)
         self.configs = worker_configs(cfg, workers)
-        self.conns, self.procs = [None] * workers, [None] * workers
+        self.handles, self.procs = [None] * workers, [None] * workers
         self.restarts = 0
-        """Workers that died (killed, or aborted by a MuJoCo error) and were started afresh."""
+        """Workers that died and were started afresh."""
         self.level = cfg.level
+        self._ray = ray
+        self._dead: tuple = _PIPE_DEAD
+        if ray is not None:
+            from resloco.parallel import init_ray, ray_dead_errors
+
+            init_ray(ray)
+            self._dead = ray_dead_errors()
+        else:
+            self._ctx = mp.get_context("spawn")
         for k in range(workers):
             self._start(k)
         self.obs = np.concatenate([self._first_obs(k) for k in range(workers)], axis=0)
 
+    # -------------------------------------------------------------- transport
     def _start(self, k: int, attempt: int = 0) -> None:
         """Start worker k; a restart gets a fresh seed (its episodes are not a replay) and the current level."""
         cfg = self.configs[k]
         if attempt:
             cfg = replace(cfg, seed=cfg.seed + 1_000_003 * attempt, level=self.level)
+        if self._ray is not None:
+            from resloco.parallel import remote_env_server
+
+            self.handles[k] = remote_env_server().remote(cfg)
+            return
         parent, child = self._ctx.Pipe()
         p = self._ctx.Process(target=_worker, args=(child, cfg), daemon=True)
         p.start()
         child.close()  # only the worker holds this end: its death ends the pipe (EOF here)
-        self.conns[k], self.procs[k] = parent, p
+        self.handles[k], self.procs[k] = parent, p
+
+    def _send(self, k: int, method: str, arg=None):
+        """Ask worker k; returns what :meth:`_recv` waits on."""
+        if self._ray is not None:
+            h = getattr(self.handles[k], method)
+            return h.remote(*arg) if method == "rollout" else (h.remote(arg) if arg is not None else h.remote())
+        self.handles[k].send((method, arg))
+        return None
+
+    def _recv(self, k: int, token):
+        if self._ray is not None:
+            import ray
+
+            return ray.get(token)
+        return self.handles[k].recv()
 
     def _first_obs(self, k: int) -> np.ndarray:
-        return self.conns[k].recv()
+        return self._recv(k, self._send(k, "first_obs") if self._ray is not None else None)
 
     def _restart(self, k: int) -> np.ndarray:
         """Replace dead worker k by a fresh one; returns its first observation."""
         import warnings
 
         self.restarts += 1
-        try:
-            self.procs[k].kill()
-            self.procs[k].join(timeout=5)
-        except (OSError, ValueError, AttributeError):
-            pass
-        warnings.warn(f"training worker {k} died (exit code {self.procs[k].exitcode}); restarted it with fresh "
-                      f"episodes ({self.restarts} restart(s) so far)", RuntimeWarning, stacklevel=3)
+        code = None
+        if self._ray is not None:
+            import ray
+
+            try:
+                ray.kill(self.handles[k])
+            except Exception:  # noqa: BLE001 - it is dead already
+                pass
+        else:
+            try:
+                self.procs[k].kill()
+                self.procs[k].join(timeout=5)
+                code = self.procs[k].exitcode
+            except (OSError, ValueError, AttributeError):
+                pass
+        warnings.warn(f"training worker {k} died (exit code {code}); restarted it with fresh episodes "
+                      f"({self.restarts} restart(s) so far)", RuntimeWarning, stacklevel=3)
         self._start(k, attempt=self.restarts)
         obs = self._first_obs(k)
         self.obs[self.bounds[k]:self.bounds[k + 1]] = obs
         return obs
 
-    def _call(self, k: int, msg) -> object:
-        """Send ``msg`` to worker k and return its answer; a worker that died meanwhile is restarted and
-        asked again (``_restart``)."""
-        for _ in range(3):
+    def _ask_all(self, method: str, args: list, on_dead=None) -> list:
+        """``method`` on every worker at once (``args[k]`` for worker k), their answers in order. A worker
+        that died is restarted; its answer is then ``on_dead(obs)`` of its fresh envs, or (None) it is
+        asked again."""
+        tokens, failed = [None] * len(self.handles), set()
+        for k in range(len(self.handles)):
             try:
-                self.conns[k].send(msg)
-                return self.conns[k].recv()
-            except (EOFError, BrokenPipeError, ConnectionResetError, OSError):
-                self._restart(k)
-        raise RuntimeError(f"training worker {k} died three times in a row on {msg[0]!r}")
+                tokens[k] = self._send(k, method, args[k])
+            except self._dead:
+                failed.add(k)
+        out = []
+        for k in range(len(self.handles)):
+            if k not in failed:
+                try:
+                    out.append(self._recv(k, tokens[k]))
+                    continue
+                except self._dead:
+                    pass
+            for _ in range(3):
+                obs = self._restart(k)
+                if on_dead is not None:
+                    out.append(on_dead(obs))
+                    break
+                try:
+                    out.append(self._recv(k, self._send(k, method, args[k])))
+                    break
+                except self._dead:
+                    continue
+            else:
+                raise RuntimeError(f"training worker {k} died three times in a row on {method!r}")
+        return out
 
+    # -------------------------------------------------------------- VecEnv API
     def get_observations(self) -> TensorDict:
         return obs_dict(self.obs.copy())
 
     def step(self, actions: torch.Tensor):
         a = actions.detach().cpu().numpy()
-        parts = [self._step_part(k, a[self.bounds[k]:self.bounds[k + 1]]) for k in range(len(self.conns))]
+
+        def fresh(obs):  # the dead worker's envs start afresh: their step ends the episodes as time-outs
+            n = obs.shape[0]
+            return obs, np.zeros(n, np.float32), np.ones(n, bool), np.ones(n, bool), {}
+
+        parts = self._ask_all("step", [a[self.bounds[k]:self.bounds[k + 1]] for k in range(len(self.handles))],
+                              on_dead=fresh)
         self.obs = np.concatenate([p[0] for p in parts])
         rew = np.concatenate([p[1] for p in parts])
         done = np.concatenate([p[2] for p in parts])
@@ -212,33 +318,11 @@ class ParallelEnv(VecEnv):
         return (self.get_observations(), torch.from_numpy(rew), torch.from_numpy(done),
                 {"time_outs": torch.from_numpy(to), "log": logs})
 
-    def _step_part(self, k: int, a: np.ndarray):
-        """Worker k's step; if it died, its envs start afresh: their step ends the episodes as time-outs."""
-        try:
-            self.conns[k].send(("step", a))
-            return self.conns[k].recv()
-        except (EOFError, BrokenPipeError, ConnectionResetError, OSError):
-            obs = self._restart(k)
-            n = obs.shape[0]
-            return obs, np.zeros(n, np.float32), np.ones(n, bool), np.ones(n, bool), {}
-
     def rollout(self, actor, critic, num_steps: int) -> dict:
         """An async rollout (:func:`collect`) in every worker at once, joined along the env axis. A worker
         that dies is restarted and runs its share again from fresh episodes."""
         actor, critic = _policy_copy(actor), _policy_copy(critic)
-        msg = ("rollout", (actor, critic, num_steps))
-        for c in self.conns:
-            try:
-                c.send(msg)
-            except (BrokenPipeError, ConnectionResetError, OSError):
-                pass  # answered by _call below
-        parts = []
-        for k in range(len(self.conns)):
-            try:
-                parts.append(self.conns[k].recv())
-            except (EOFError, BrokenPipeError, ConnectionResetError, OSError):
-                self._restart(k)
-                parts.append(self._call(k, msg))
+        parts = self._ask_all("rollout", [(actor, critic, num_steps)] * len(self.handles))
         out = {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0] if k not in ("dist", "last_obs")}
         out["dist"] = tuple(np.concatenate(ps, axis=1) for ps in zip(*[p["dist"] for p in parts]))
         out["last_obs"] = np.concatenate([p["last_obs"] for p in parts], axis=0)
@@ -250,22 +334,35 @@ class ParallelEnv(VecEnv):
 
     def set_level(self, level: float) -> None:
         self.level = float(level)
-        for k, c in enumerate(self.conns):
+        for k in range(len(self.handles)):
             try:
-                c.send(("level", float(level)))
-            except (BrokenPipeError, ConnectionResetError, OSError):
+                token = self._send(k, "level", float(level))
+                if self._ray is not None:
+                    self._recv(k, token)
+            except self._dead:
                 self._restart(k)  # a restarted worker starts at the current level
 
     def timing_summary(self) -> list[dict]:
         """Per worker: its accumulated step times (``ResidualFootstepEnv.timing_summary``) and the wall
         time since its first step, so busy = step_s / wall_s."""
-        return [self._call(k, ("timing", None)) for k in range(len(self.conns))]
+        return self._ask_all("timing", [None] * len(self.handles))
 
     def close(self) -> None:
-        for c in self.conns:
+        for k in range(len(self.handles)):
             try:
-                c.send(("close", None))
-            except (BrokenPipeError, OSError):
+                token = self._send(k, "close")
+                if self._ray is not None:
+                    self._recv(k, token)
+            except Exception:  # noqa: BLE001 - closing; a dead worker has nothing to flush
                 pass
+        if self._ray is not None:
+            import ray
+
+            for h in self.handles:
+                try:
+                    ray.kill(h)
+                except Exception:  # noqa: BLE001
+                    pass
+            return
         for p in self.procs:
             p.join(timeout=5)

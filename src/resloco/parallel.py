@@ -1,0 +1,83 @@
+"""Where episodes and training workers run: in this process, a local process pool, or a Ray cluster.
+
+``--ray ADDRESS`` on ``resloco eval``, ``resloco experiment ablation|weights`` and ``resloco train``
+selects Ray: ``local`` starts a Ray instance on this machine, ``auto`` joins the cluster this machine
+belongs to (``ray start --head`` on one node, ``ray start --address HEAD:6379`` on the others), and any
+other value is passed to ``ray.init(address=...)``. Episodes become Ray tasks (one per batch, the same
+batches as the local pool, so the results are the same); training workers become Ray actors. Without
+``--ray`` nothing imports Ray.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+
+def init_ray(address: str) -> None:
+    """Connect to (or start, for ``local``) a Ray cluster once per process."""
+    try:
+        import ray
+    except ImportError:  # pragma: no cover - a declared dependency
+        raise ValueError("--ray needs the ray package: pip install 'ray>=2.9'") from None
+    if ray.is_initialized():
+        return
+    if not address:
+        raise ValueError("--ray address is empty; allowed: local, auto, or a cluster address (host:port)")
+    kw = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
+    try:
+        if address == "local":
+            ray.init(**kw)
+        else:
+            ray.init(address=address, **kw)
+    except ConnectionError as e:
+        raise ValueError(f"--ray {address!r}: no Ray cluster to connect to ({e})") from None
+
+
+def ray_dead_errors() -> tuple:
+    """The exceptions by which Ray reports a dead actor or worker."""
+    from ray.exceptions import RayActorError, WorkerCrashedError
+
+    return (RayActorError, WorkerCrashedError)
+
+
+_REMOTE_SERVER = None
+
+
+def remote_env_server():
+    """:class:`resloco.learn.workers.EnvServer` as a Ray actor class (one CPU each)."""
+    global _REMOTE_SERVER
+    if _REMOTE_SERVER is None:
+        import ray
+
+        from resloco.learn.workers import EnvServer
+
+        _REMOTE_SERVER = ray.remote(num_cpus=1)(EnvServer)
+    return _REMOTE_SERVER
+
+
+@dataclass(frozen=True)
+class Backend:
+    """Runs a module-level function over a list of tasks: in order here (``jobs`` 1), in ``jobs`` spawned
+    processes, or as Ray tasks (``ray`` set). The results are in task order either way."""
+
+    jobs: int = 1
+    ray: str | None = None
+
+    def __post_init__(self):
+        if self.jobs < 1:
+            raise ValueError(f"jobs {self.jobs} must be >= 1")
+
+    def map(self, fn, tasks: list) -> list:
+        if self.ray is not None:
+            import ray
+
+            init_ray(self.ray)
+            remote = ray.remote(num_cpus=1)(fn)
+            return ray.get([remote.remote(t) for t in tasks])
+        if self.jobs == 1 or len(tasks) <= 1:
+            return [fn(t) for t in tasks]
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(max_workers=self.jobs, mp_context=mp.get_context("spawn")) as pool:
+            return list(pool.map(fn, tasks))

@@ -1,0 +1,54 @@
+"""The Ray backend: episodes as Ray tasks, training workers as Ray actors, on a local cluster."""
+
+import numpy as np
+import pytest
+import torch
+
+ray = pytest.importorskip("ray")
+
+from resloco.experiments.episode import EpisodeConfig  # noqa: E402
+from resloco.experiments.evaluate import run_variants  # noqa: E402
+from resloco.learn.env import NUM_ACTIONS, NUM_OBS, NUM_PRIVILEGED, EnvConfig  # noqa: E402
+from resloco.sim.randomize import RandomizationRanges  # noqa: E402
+
+FLAT = RandomizationRanges(terrain_kinds=("flat",), terrain_probs=(1.0,))
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    yield "auto"
+    ray.shutdown()
+
+
+def test_ray_tasks_give_the_local_results(cluster):
+    eps = [EpisodeConfig(cmd=(0.4, 0.0, 0.0), duration=1.5), EpisodeConfig(cmd=(0.0, 0.3, 0.2), duration=1.5)]
+    names = ("vanilla-mpc", "res-dyn")
+    local = run_variants(names, eps, batch=1)
+    remote = run_variants(names, eps, batch=1, ray=cluster)
+    for n in names:
+        for a, b in zip(local[n], remote[n]):
+            assert a["success"] == b["success"] and a["rms_vel_error"] == b["rms_vel_error"]
+
+
+def test_training_workers_as_ray_actors_survive_a_dead_actor(cluster):
+    from rsl_rl.runners import OnPolicyRunner
+
+    from resloco.learn.train import PPOConfig
+    from resloco.learn.workers import ParallelEnv
+
+    env = ParallelEnv(EnvConfig(num_envs=4, seed=2, ranges=FLAT, fused_leg_loop=False), workers=2, ray=cluster)
+    try:
+        runner = OnPolicyRunner(env, PPOConfig(num_steps_per_env=4).rsl_rl(), log_dir=None, device="cpu")
+        r = env.rollout(runner.alg.actor, runner.alg.critic, 4)
+        assert r["obs"].shape == (4, 4, NUM_OBS + NUM_PRIVILEGED)
+        ray.kill(env.handles[0])
+        with pytest.warns(RuntimeWarning, match="worker 0 died"):
+            r = env.rollout(runner.alg.actor, runner.alg.critic, 4)
+        assert env.restarts == 1 and np.isfinite(r["rewards"]).all()
+        obs, rew, done, _ = env.step(torch.zeros(4, NUM_ACTIONS))
+        assert obs["policy"].shape == (4, NUM_OBS) and not done.any()
+        env.set_level(0.3)
+        assert len(env.timing_summary()) == 2
+    finally:
+        env.close()
