@@ -181,3 +181,21 @@ def test_episode_mpc_weights_reach_the_mpc():
     assert not np.allclose(a[0]["trace"]["u"], a[1]["trace"]["u"])
     one = run_episodes([base])[0]
     np.testing.assert_allclose(one["trace"]["u"], a[0]["trace"]["u"], atol=1e-9)
+
+
+def test_soak_runs_every_controller_and_records_what_breaks(tmp_path):
+    import json
+
+    from resloco.cli import main
+    from resloco.controllers import CONTROLLERS
+    from resloco.experiments.soak import _soak_batch, soak_set
+
+    items = soak_set(10, duration=0.5)
+    assert {c for c, _, _ in items} == set(CONTROLLERS) and {e for _, e, _ in items} == {"ground-truth", "kf"}
+    assert main(["soak", "--episodes", "5", "--duration", "0.5", "--jobs", "1", "--out", str(tmp_path)]) == 0
+    s = json.loads((tmp_path / "soak.json").read_text())
+    assert s["crashes"] == 0 and s["nonfinite_torque_episodes"] == 0
+    assert sum(c["episodes"] for c in s["per_controller"].values()) == 5
+    # a batch that raises is recorded, not raised
+    bad = _soak_batch((("no-such-controller", "kf"), [0], [items[0][2]]))
+    assert bad[0]["crash"].startswith("ValueError")

@@ -26,8 +26,8 @@ def _positive(text: str, flag: str) -> float:
         v = float(text)
     except ValueError:
         raise ValueError(f"{flag} {text!r} is not a number") from None
-    if not v > 0:
-        raise ValueError(f"{flag} {v} must be > 0")
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"{flag} {v} must be a finite number > 0")
     return v
 
 
@@ -101,6 +101,16 @@ def _parser() -> argparse.ArgumentParser:
     x.add_argument("--policy", default=None, help="robustness: π_RF checkpoint for res-all (default: the shipped one)")
     x.add_argument("--seeds", type=int, default=20)
     x.add_argument("--duration", type=float, default=10.0)
+
+    k = sub.add_parser("soak", help="randomised episodes over every controller, estimator and terrain: crashes, "
+                                    "NaNs, QP failures")
+    k.add_argument("--episodes", type=int, default=1000)
+    k.add_argument("--duration", type=float, default=3.0, help="seconds per episode")
+    k.add_argument("--seed", type=int, default=5000)
+    k.add_argument("--jobs", type=int, default=2)
+    k.add_argument("--ray", default=None,
+                   help="run on Ray: local (start one here) | auto (join this machine's cluster) | HOST:PORT")
+    k.add_argument("--out", default="runs/soak")
 
     b = sub.add_parser("bench", help="speed figures, each beside a baseline measured in the same run")
     b.add_argument("what", nargs="?", default="control", help="control | train")
@@ -426,6 +436,18 @@ def cmd_train(a) -> int:
     return 0
 
 
+def cmd_soak(a) -> int:
+    from resloco.experiments.soak import soak
+
+    if not 1 <= a.episodes <= 1_000_000:
+        raise ValueError(f"--episodes {a.episodes} out of range; allowed: 1 to 1000000")
+    if a.jobs < 1:
+        raise ValueError(f"--jobs {a.jobs} must be >= 1")
+    duration = _positive(str(a.duration), "--duration")
+    summary = soak(a.out, episodes=a.episodes, seed=a.seed, duration=duration, jobs=a.jobs, ray=a.ray)
+    return 0 if summary["crashes"] == 0 and summary["nonfinite_torque_episodes"] == 0 else 1
+
+
 def cmd_eval(a) -> int:
     from resloco.experiments.evaluate import evaluate, parse_variant
 
@@ -486,11 +508,28 @@ def cmd_bench(a) -> int:
     return 0
 
 
+def _check_args(a) -> None:
+    """Checks every command shares: no NaN or infinite number in any flag, and an output folder that can be
+    written (made here, before any simulation starts)."""
+    for name, v in vars(a).items():
+        if isinstance(v, float) and not np.isfinite(v):
+            raise ValueError(f"--{name.replace('_', '-')} {v} is not a finite number")
+    out = getattr(a, "out", None)
+    if isinstance(out, str) and out:
+        os.makedirs(out, exist_ok=True)
+        probe = os.path.join(out, ".resloco-write-test")
+        with open(probe, "w"):
+            pass
+        os.remove(probe)
+
+
 def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
     try:
+        _check_args(a)
         return {"run": cmd_run, "demo": cmd_demo, "bench": cmd_bench, "experiment": cmd_experiment,
-                "train": cmd_train, "eval": cmd_eval, "fit-rd": cmd_fit_rd, "export": cmd_export}[a.command](a)
+                "train": cmd_train, "eval": cmd_eval, "fit-rd": cmd_fit_rd, "export": cmd_export,
+                "soak": cmd_soak}[a.command](a)
     except ValueError as e:
         print(f"resloco {a.command}: error: {e}", file=sys.stderr)
         return 2

@@ -146,6 +146,7 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
     tr: dict[str, list] = {k: [] for k in keys}
     terrains = [e.world.terrain for e in episodes]
     wall0 = time.perf_counter()
+    bad_ticks = np.zeros(N, dtype=int)
     it = range(n_ticks)
     if progress:
         from tqdm import tqdm
@@ -166,6 +167,10 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
         if est.kf is not None and k % ctl.cfg.decimation == 0:
             ctl.map_offset = est.truth().p_w - st.p_w  # the height map is robot-centric: aligned with the estimate
         tau = ctl.step(st, cmd)
+        finite = np.isfinite(tau).all(axis=1)
+        if not finite.all():  # never hand the simulator a NaN: that env's motors go limp for the tick
+            tau = np.where(finite[:, None], tau, 0.0)
+            bad_ticks += ~finite
         sim.step(tau, active=alive)
         if k % RECORD_EVERY == 0:
             truth = est.truth() if estimator != "ground-truth" else st
@@ -213,6 +218,7 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
             "mpc_solve_ms": float(np.median(stats.solve_s) * 1e3) if stats.solve_s else None,
             "mpc_build_ms": float(np.median(stats.build_s) * 1e3) if stats.build_s else None,
             "mpc_failures": int(stats.failures),
+            "nonfinite_torque_ticks": int(bad_ticks[i]),
             "realtime_factor": float(sim_time * N / wall),
         }
         if tr_i is not None:
