@@ -208,3 +208,59 @@ def test_reference_follows_the_commanded_arc_and_integrates_the_yaw():
     for _ in range(300):
         ctl.step(state, np.array([[0.0, 0.0, 1.0]]))
     assert ctl.yaw_des[0] - ctl.x[0, 5] == pytest.approx(cfg.max_yaw_error)
+
+
+def _recorded_mpc_calls():
+    """The MPC's inputs at every call of a short closed loop: settling (all feet down), trotting with
+    combined commands, a faster gait from a constant phase residual; with the analytic residual (res-dyn)
+    and without (vanilla-mpc)."""
+    from resloco.experiments.episode import EpisodeConfig, run_episodes
+
+    calls = {}
+    orig = ConvexMPC.solve
+
+    def spy(self, x0, x_ref, feet_w, contact, f_res=None):
+        calls.setdefault(spy.name, []).append(tuple(None if a is None else np.array(a, copy=True)
+                                                    for a in (x0, x_ref, feet_w, contact, f_res)))
+        return orig(self, x0, x_ref, feet_w, contact, f_res)
+
+    eps = [EpisodeConfig(cmd=(0.8, 0.2, 0.5), duration=1.2), EpisodeConfig(cmd=(0.0, 0.0, 0.0), duration=1.2),
+           EpisodeConfig(cmd=(-0.5, 0.3, -0.8), duration=1.2)]
+    ConvexMPC.solve = spy
+    try:
+        for name in ("vanilla-mpc", "res-dyn", "res-const"):
+            spy.name = name
+            run_episodes(eps, controller=name, record=False)
+    finally:
+        ConvexMPC.solve = orig
+    return calls
+
+
+def _replay(calls, cfg, weights):
+    m, inertia, _ = go1.default_inertia()
+    mpc = ConvexMPC(3, m, inertia, cfg)
+    if weights is not None:
+        mpc.set_weights(weights)
+    return np.array([mpc.solve(*c) for c in calls]), mpc
+
+
+@pytest.mark.parametrize("randomised_weights", [False, True])
+def test_compiled_mpc_gives_the_numpy_forces(randomised_weights):
+    from dataclasses import replace
+
+    calls = _recorded_mpc_calls()
+    weights = np.array([[20, 15, 0.1, 0.25], [10, 10, 0.3, 0.3], [30, 12, 0.2, 0.15]]) if randomised_weights else None
+    patterns = set()
+    for name, cs in calls.items():
+        for c in cs:
+            patterns |= {c[3][n].tobytes() for n in range(3)}
+        ref, a = _replay(cs, MPCConfig(), weights)
+        got, b = _replay(cs, MPCConfig(compiled=True), weights)
+        scale = np.abs(ref).max(axis=(2, 3), keepdims=True) + 1.0
+        assert np.abs(got - ref).max() / scale.min() < 1e-9, name
+        assert b.stats.failures == a.stats.failures == 0
+        np.testing.assert_allclose(b._lam, a._lam, atol=1e-9 * np.abs(a._lam).max())  # the warm starts agree
+        if name == "res-dyn":  # a fault in one gain shows
+            bad, _ = _replay(cs, replace(MPCConfig(compiled=True), w_u=1.01e-5), weights)
+            assert np.abs(bad - ref).max() / scale.min() > 1e-6
+    assert len(patterns) >= 5  # settling, trot switches inside the horizon, the faster gait's

@@ -60,6 +60,10 @@ class MPCConfig:
     warm_start: bool = True
     """Start daqp from the previous solution's multipliers, shifted by one stage (the horizon recedes by
     exactly one step per call), so a changed contact pattern still gets a warm start."""
+    compiled: bool = False
+    """Assemble and solve every world's QP in one compiled call (:mod:`resloco.control.mpc_kernel`,
+    daqp's C solver called directly) instead of the Python loop over worlds; daqp only. The same
+    problems and solver: forces equal to the loop's to rounding (``tests/test_mpc.py``)."""
 
     def __post_init__(self):
         qp.check_solver(self.solver)
@@ -137,6 +141,7 @@ class ConvexMPC:
         self._lam = np.zeros((num_envs, H * 4, 7))
         self._cons_cache: dict = {}
         self._pattern_cache: OrderedDict = OrderedDict()
+        self._work = None
         self.stats = MPCStats()
 
     def set_weights(self, weights, mask: np.ndarray | None = None) -> None:
@@ -190,11 +195,48 @@ class ConvexMPC:
                                    (7 * warm_src[:, None] + 3 + np.arange(4)).ravel()])
         slot_idx = np.concatenate([(7 * slot[:, None] + np.arange(3)).ravel(),
                                    (7 * slot[:, None] + 3 + np.arange(4)).ravel()])
-        pat = (nf, first, ls[first], gather, 12 * J3 + L3, f_nom, self._constraints(nf), slot_idx, warm_idx)
+        leg0 = np.where(js == 0, ls, -1)  # the leg of each stance force at the first stage, else -1
+        pat = (nf, first, ls[first], gather, 12 * J3 + L3, f_nom, self._constraints(nf), slot_idx, warm_idx,
+               J3, L3, leg0)
         cache[key] = pat
         if len(cache) > self.PATTERN_CACHE:  # phase residuals make many patterns: keep the recent ones
             cache.popitem(last=False)
         return pat
+
+    def _solve_compiled(self, P, f_full, contact, t0: float) -> np.ndarray:
+        """The per-world QPs of :meth:`solve` assembled and solved in one compiled call (``cfg.compiled``)."""
+        from resloco.control.mpc_kernel import daqp_symbols, kernel, scratch_for
+
+        cfg, N = self.cfg, P.shape[0]
+        pats = [self._pattern(contact[n].tobytes(), contact[n]) for n in range(N)]
+        nfs = np.array([0 if p is None else p[0] for p in pats], dtype=np.int64)
+        offs = np.zeros(N + 1, dtype=np.int64)
+        offs[1:] = np.cumsum(3 * nfs)
+        live = [p for p in pats if p is not None]
+
+        def cat(i, dtype):
+            return np.concatenate([p[i] for p in live]).astype(dtype) if live else np.zeros(0, dtype)
+
+        J3, L3, f_nom, leg0 = cat(9, np.int64), cat(10, np.int64), cat(5, float), cat(11, np.int64)
+        slot_idx, warm_idx = cat(7, np.int64), cat(8, np.int64)
+        out = self.last_u.copy()
+        ok = np.ones(N, dtype=bool)
+        lam = self._lam.reshape(N, -1)
+        t1 = time.perf_counter()
+        if self._work is None:  # daqp's problem and result structs, and the QP's arrays (kept alive here)
+            sc = scratch_for(cfg.horizon)
+            self._work = (np.zeros(16, dtype=np.int64), np.zeros(16, dtype=np.int64), sc[:5], *sc[5:])
+        kernel()(np.ascontiguousarray(P), f_full, self.S2, cfg.horizon, offs, J3, L3, f_nom, leg0, nfs, slot_idx,
+                 warm_idx, cfg.w_u, cfg.mu, cfg.f_min, cfg.f_max, cfg.warm_start, lam, self.last_u, out, ok,
+                 daqp_symbols()[2], *self._work)
+        t2 = time.perf_counter()
+        self.stats.failures += int((~ok).sum())
+        self.stats.solver_s += t2 - t1
+        for _ in range(N):
+            self.stats.record((t1 - t0) / N, (t2 - t1) / N)
+        self.last_u = out
+        self.stats.call_s += t2 - t0
+        return out
 
     def _constraints(self, nf: int):
         """Pyramid rows and bounds for nf force triples (cached by count)."""
@@ -267,6 +309,8 @@ class ConvexMPC:
         E = np.matmul(self.Ct[None], e[:, None])  # (N, 4, H, 12): E_t = C_tᵀ e
         f_full = 2.0 * np.matmul(E, QM).sum(axis=1)
         f_full = f_full.reshape(N, 12 * H)
+        if cfg.compiled:
+            return self._solve_compiled(P, f_full, contact, t0)
         HF = np.matmul(self.S2[None], P.reshape(N, 16, 144))  # (N, H·H, 144)
         build_s = (time.perf_counter() - t0) / N
         out = self.last_u.copy()
@@ -278,7 +322,7 @@ class ConvexMPC:
                 out[n] = 0.0
                 self._lam[n] = 0.0
                 continue
-            nf, first_rows, first_legs, gather, fidx, f_nom, cons, slot_idx, warm_idx = pat
+            nf, first_rows, first_legs, gather, fidx, f_nom, cons, slot_idx, warm_idx = pat[:9]
             Hqp = HF[n].ravel()[gather]
             Hqp.flat[:: 3 * nf + 1] += 2.0 * cfg.w_u
             fqp = f_full[n, fidx] + f_nom

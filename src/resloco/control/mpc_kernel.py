@@ -1,0 +1,199 @@
+"""The per-world part of the MPC tick in compiled code: assemble each world's stance-force QP from the
+batched condensing products and solve it with daqp's C solver, called directly (numba, ctypes).
+
+:meth:`resloco.control.mpc.ConvexMPC.solve` builds, for all worlds at once in numpy, the products
+P_tu = M_tᵀ Q M_u and the condensed gradient; then each world needs the entries of its Hessian that
+belong to its stance variables, its constraints (friction pyramids and bounds), a warm start from the
+previous multipliers, and the solve. In numpy that is a Python loop over the worlds with a daqp call
+each; here it is one compiled call for all of them (``MPCConfig.compiled``). The numpy loop stays the
+reference: ``tests/test_mpc.py`` checks the two against each other.
+
+daqp's ``daqp_quadprog`` and ``daqp_dual_init_active`` are called through their C symbols in the
+extension module that the ``daqp`` package ships; the structs are passed as int64 buffers laid out as
+daqp's ``DAQPProblem`` and ``DAQPResult`` (``check_layout`` compares against ``daqp.solve`` once).
+"""
+
+from __future__ import annotations
+
+import ctypes
+from functools import lru_cache
+
+import numba
+import numpy as np
+
+# the 8 of the 16 (t, u) products that can be nonzero: the rows of M_0 (B₀) and M_1 (D) are v̇ / ω̇,
+# those of M_2 (A_c B₀) and M_3 (A_c D) are ṗ / φ̇, so P_tu = M_tᵀ Q M_u vanishes across the two groups
+LIVE_TU = np.array([0, 1, 4, 5, 10, 11, 14, 15], dtype=np.int64)
+
+
+@lru_cache(maxsize=1)
+def daqp_symbols() -> tuple[int, int, np.ndarray]:
+    """(address of daqp_quadprog, address of daqp_dual_init_active, default settings buffer)."""
+    import daqp
+
+    lib = ctypes.CDLL(daqp.__file__)
+    settings = np.zeros(256, dtype=np.uint8)  # larger than DAQPSettings
+    lib.daqp_default_settings.argtypes = [ctypes.c_void_p]
+    lib.daqp_default_settings.restype = None
+    lib.daqp_default_settings(settings.ctypes.data)
+    qp = ctypes.cast(lib.daqp_quadprog, ctypes.c_void_p).value
+    dual = ctypes.cast(lib.daqp_dual_init_active, ctypes.c_void_p).value
+    return qp, dual, settings
+
+
+@lru_cache(maxsize=1)
+def _functions():
+    import daqp
+
+    lib = ctypes.CDLL(daqp.__file__)
+    quadprog, dual_init = lib.daqp_quadprog, lib.daqp_dual_init_active
+    quadprog.argtypes, quadprog.restype = [ctypes.c_void_p] * 3, None
+    dual_init.argtypes, dual_init.restype = [ctypes.c_void_p] * 2, None
+    return quadprog, dual_init, daqp_symbols()[2]
+
+
+@numba.njit(cache=False, nogil=True)
+def assemble(P, f_full, S2, H, n, a0, nf, J3, L3, f_nom, w_u, mu, f_min, f_max, scratch):
+    """World n's QP over its nf stance forces (variables a0 … a0 + 3nf of the batch's index arrays):
+    the Hessian entries 2 Σ_tu S_tu[j, j'] P_tu[l, l'] + 2 w_u I, the gradient, the friction pyramids
+    (4 rows per force) and the bounds, in daqp's layout (bounds first, then rows). The arrays are views
+    into ``scratch`` (:func:`scratch_for`), which the caller keeps alive while daqp reads them."""
+    nv = 3 * nf
+    nc = 7 * nf
+    Hb, fb, Ab, bub, blb = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
+    Hq = Hb[:nv * nv].reshape((nv, nv))
+    for a in range(nv):
+        ja, la = J3[a0 + a], L3[a0 + a]
+        for b in range(a, nv):
+            jb, lb = J3[a0 + b], L3[a0 + b]
+            row = ja * H + jb
+            s = 0.0
+            for q in range(LIVE_TU.shape[0]):
+                tu = LIVE_TU[q]
+                s += S2[row, tu] * P[n, tu, la, lb]
+            Hq[a, b] = s
+            Hq[b, a] = s
+    for a in range(nv):
+        Hq[a, a] += 2.0 * w_u
+    fq = fb[:nv]
+    for a in range(nv):
+        fq[a] = f_full[n, 12 * J3[a0 + a] + L3[a0 + a]] + f_nom[a0 + a]
+    A = Ab[:4 * nf * nv].reshape((4 * nf, nv))
+    A[:, :] = 0.0
+    bu = bub[:nc]
+    bl = blb[:nc]
+    fxy = mu * f_max
+    for i in range(nf):
+        bu[3 * i] = fxy
+        bu[3 * i + 1] = fxy
+        bu[3 * i + 2] = f_max
+        bl[3 * i] = -fxy
+        bl[3 * i + 1] = -fxy
+        bl[3 * i + 2] = f_min
+        r = 4 * i
+        A[r, 3 * i] = 1.0
+        A[r, 3 * i + 2] = -mu
+        A[r + 1, 3 * i] = 1.0
+        A[r + 1, 3 * i + 2] = mu
+        A[r + 2, 3 * i + 1] = 1.0
+        A[r + 2, 3 * i + 2] = -mu
+        A[r + 3, 3 * i + 1] = 1.0
+        A[r + 3, 3 * i + 2] = mu
+        bu[nv + r] = 0.0
+        bl[nv + r] = -1e30
+        bu[nv + r + 1] = 1e30
+        bl[nv + r + 1] = 0.0
+        bu[nv + r + 2] = 0.0
+        bl[nv + r + 2] = -1e30
+        bu[nv + r + 3] = 1e30
+        bl[nv + r + 3] = 0.0
+    return Hq, fq, A, bu, bl
+
+
+def scratch_for(horizon: int) -> tuple:
+    """Work arrays for :func:`assemble` and the solve, sized for every leg in stance at every stage:
+    H, f, A, b_upper, b_lower (float) and sense, x, λ, warm λ (the last three float, sense int32)."""
+    nv, nc = 12 * horizon, 28 * horizon
+    return (np.zeros(nv * nv), np.zeros(nv), np.zeros(4 * horizon * 4 * nv), np.zeros(nc), np.zeros(nc),
+            np.zeros(nc, dtype=np.int32), np.zeros(nv), np.zeros(nc), np.zeros(nc))
+
+
+@lru_cache(maxsize=1)
+def kernel():
+    """The compiled batch solve (built on first use, so importing this module costs nothing)."""
+    quadprog, dual_init, _ = _functions()
+
+    @numba.njit(cache=False, nogil=True)
+    def solve_batch(P, f_full, S2, H, offs, J3, L3, f_nom, first_leg, nfs, slot_idx, warm_idx,
+                    w_u, mu, f_min, f_max, warm_start, lam, last_u, out, ok, settings, work_prob, work_res,
+                    scratch, sense_b, x_b, lam_b, warm_b):
+        N = P.shape[0]
+        for n in range(N):
+            nf = nfs[n]
+            a0, a1 = offs[n], offs[n + 1]
+            if nf == 0:
+                out[n] = 0.0
+                lam[n] = 0.0
+                ok[n] = True
+                continue
+            nv = 3 * nf
+            nc = 7 * nf
+            Hq, fq, A, bu, bl = assemble(P, f_full, S2, H, n, a0, nf, J3, L3, f_nom, w_u, mu, f_min, f_max,
+                                         scratch)
+            sense = sense_b[:nc]
+            sense[:] = 0
+            x = x_b[:nv]
+            x[:] = 0.0
+            lam_new = lam_b[:nc]
+            lam_new[:] = 0.0
+            w0 = 7 * a0 // 3
+            p32 = work_prob.view(np.int32)
+            p32[0], p32[1], p32[2] = nv, nc, nv
+            work_prob[2] = Hq.ctypes.data
+            work_prob[3] = fq.ctypes.data
+            work_prob[4] = A.ctypes.data
+            work_prob[5] = bu.ctypes.data
+            work_prob[6] = bl.ctypes.data
+            work_prob[7] = sense.ctypes.data
+            work_prob[8] = 0
+            p32[18], p32[19] = 0, 0
+            work_res[:] = 0
+            work_res[0] = x.ctypes.data
+            work_res[1] = lam_new.ctypes.data
+            if warm_start:
+                shifted = warm_b[:nc]
+                anyw = False
+                for c in range(nc):
+                    shifted[c] = lam[n, warm_idx[w0 + c]]
+                    if shifted[c] != 0.0:
+                        anyw = True
+                if anyw:
+                    dual_init(work_prob.ctypes.data, shifted.ctypes.data)
+            quadprog(work_res.ctypes.data, work_prob.ctypes.data, settings.ctypes.data)
+            flag = work_res.view(np.int32)[8]
+            good = flag >= 1
+            for a in range(nv):
+                if not np.isfinite(x[a]):
+                    good = False
+            ok[n] = good
+            if not good:
+                lam[n] = 0.0
+                out[n] = last_u[n]
+                continue
+            if warm_start:
+                lam[n] = 0.0
+                for c in range(nc):
+                    lam[n, slot_idx[w0 + c]] = lam_new[c]
+            for k in range(4):
+                out[n, k, 0] = 0.0
+                out[n, k, 1] = 0.0
+                out[n, k, 2] = 0.0
+            i0 = offs[n] // 3
+            for q in range(nf):
+                leg = first_leg[i0 + q]
+                if leg >= 0:
+                    out[n, leg, 0] = x[3 * q]
+                    out[n, leg, 1] = x[3 * q + 1]
+                    out[n, leg, 2] = x[3 * q + 2]
+
+    return solve_batch
