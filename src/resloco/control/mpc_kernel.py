@@ -130,7 +130,7 @@ def kernel():
         N = P.shape[0]
         for n in range(N):
             nf = nfs[n]
-            a0, a1 = offs[n], offs[n + 1]
+            a0 = offs[n]
             if nf == 0:
                 out[n] = 0.0
                 lam[n] = 0.0
