@@ -78,10 +78,14 @@ def test_eval_jobs_do_not_change_results(tmp_path):
 def test_paired_comparison_counts_discordant_episodes():
     from resloco.experiments.evaluate import paired_comparisons, sign_test_p
 
-    ep = lambda oks: {"episodes": [{"success": o} for o in oks]}  # noqa: E731
-    res = {"a": ep([True, False, False, True]), "b": ep([True, True, True, False])}
+    def ep(oks, strict=None):
+        strict = oks if strict is None else strict
+        return {"episodes": [{"success": o, "success_strict": s} for o, s in zip(oks, strict)]}
+
+    res = {"a": ep([True, False, False, True]), "b": ep([True, True, True, False], [False, True, False, False])}
     c = paired_comparisons(res)["b"]
     assert (c["only_this"], c["only_first"]) == (2, 1)
+    assert (c["only_this_strict"], c["only_first_strict"]) == (1, 2)
     assert sign_test_p(2, 1) == 1.0
     assert sign_test_p(10, 0) == pytest.approx(2 / 1024)
     assert paired_comparisons({"a": ep([True])}) == {}

@@ -290,11 +290,11 @@ def test_res_all_runs_closed_loop_from_a_checkpoint(tmp_path):
 
 
 def test_curve_keeps_rows_written_before_a_column_was_added(tmp_path):
-    from resloco.learn.train import _read_curve, _write_curve
+    from resloco.learn.curves import read_curve, write_curve
 
     path = str(tmp_path / "curve.csv")
-    _write_curve(path, [{"iteration": 0, "mean_return": 1.0}, {"iteration": 1, "mean_return": 2.0, "update_s": 3.0}])
-    rows = _read_curve(path)
+    write_curve(path, [{"iteration": 0, "mean_return": 1.0}, {"iteration": 1, "mean_return": 2.0, "update_s": 3.0}])
+    rows = read_curve(path)
     assert [r["iteration"] for r in rows] == ["0", "1"] and rows[0]["update_s"] == "" and rows[1]["update_s"] == "3.0"
 
 

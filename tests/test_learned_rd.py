@@ -174,7 +174,8 @@ def test_onnx_export_matches_pytorch(tmp_path):
 
 
 def test_rd_compare_runs_the_learned_module_beside_the_analytic_one(tmp_path):
-    from resloco.experiments.robustness import RobustnessScenario, rd_compare_experiment
+    from resloco.experiments.rd_compare import rd_compare_experiment
+    from resloco.experiments.robustness import RobustnessScenario
 
     ck = str(tmp_path / "rd.pt")
     _zero_rd_checkpoint(ck)

@@ -322,7 +322,7 @@ def cmd_experiment(a) -> int:
                               variants=a.variants, push_forces=tuple(forces))
     elif a.name == "rd-compare":
         from resloco.experiments.episode import check_estimator
-        from resloco.experiments.robustness import rd_compare_experiment
+        from resloco.experiments.rd_compare import rd_compare_experiment
 
         check_estimator(a.estimator)
         rd_compare_experiment(out, rd_checkpoint=a.rd_checkpoint, estimator=a.estimator)
@@ -365,7 +365,7 @@ def cmd_experiment(a) -> int:
             ab.weights_experiment(out, controllers=tuple(names or ("vanilla-mpc", "res-all")), episodes=n,
                                   policies=extra, jobs=a.jobs, duration=duration, ray=a.ray)
     else:
-        from resloco.experiments.robustness import sweep_experiment
+        from resloco.experiments.sweep import sweep_experiment
 
         sweep_experiment(out)
     return 0

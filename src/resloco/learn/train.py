@@ -7,165 +7,19 @@ under ``tb/``. ``--resume`` continues from ``checkpoint.pt`` with its iteration 
 
 from __future__ import annotations
 
-import csv
-import json
 import os
 import resource
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
 from resloco.checkpoints import load_checkpoint, stamp
-from resloco.experiments.report import atomic_write, git_revision, write_csv_rows, write_json
-from resloco.learn.env import EnvConfig, ResidualFootstepEnv, obs_dict
+from resloco.experiments.report import atomic_write, git_revision, write_json
+from resloco.learn.config import ROLLOUTS, CurriculumConfig, PPOConfig, TrainConfig  # noqa: F401 - re-exported
+from resloco.learn.curves import load_config, plot_curve, read_curve, write_curve
+from resloco.learn.env import ResidualFootstepEnv, obs_dict
 from resloco.learn.workers import cpu_since
-
-
-@dataclass(frozen=True)
-class PPOConfig:
-    """Table IV of the paper, plus raisimGymTorch-style defaults where the paper is silent."""
-
-    hidden_dims: tuple[int, ...] = (256, 128)
-    activation: str = "lrelu"
-    num_steps_per_env: int = 200
-    num_mini_batches: int = 4
-    num_learning_epochs: int = 4
-    learning_rate: float = 5e-4
-    """Initial learning rate; the adaptive schedule moves it to keep the KL near ``desired_kl``."""
-    gamma: float = 0.996
-    lam: float = 0.95
-    clip_param: float = 0.2
-    value_loss_coef: float = 0.5
-    clip_value_loss: bool = False
-    """rsl_rl's clipped value loss (V moves at most ``clip_param`` per update). Off: with returns of
-    several units the clipped critic lagged the policy by many iterations."""
-    entropy_coef: float = 0.0
-    max_grad_norm: float = 0.5
-    desired_kl: float = 0.01
-    schedule: str = "adaptive"
-    """Learning-rate schedule: rsl_rl's "adaptive" (KL-driven, ``desired_kl``) or "fixed" (Table IV's
-    rate throughout)."""
-    init_std: float = 0.15
-    """Initial action noise of the twelve foothold actions (actions are in [−1, 1]; 0.15 is 1.5 cm). The
-    controller holds a leg's foothold residual from lift-off to touchdown, so the noise moves each
-    touchdown once instead of jittering the swing target at every tick."""
-    phase_init_std: float | None = 0.5
-    """Initial action noise of the four phase actions (None: ``init_std``). The controller applies their
-    mean, held over a segment, so a segment's rate varies by 0.25·``dphi_scale`` per tick (1σ)."""
-    phase_init_bias: float = 0.0
-    """Initial mean of the four phase actions (in [−1, 1] before scaling; 0.5 runs the gait 1.3x as fast).
-    A fresh run's output layer starts near zero (``last_layer_scale``), so this is where it starts; 0 is
-    the zero residual, i.e. res-dyn."""
-    critic_warmup: int = 20
-    """PPO iterations at the start in which only the critic learns (the actor stays the initial
-    residual): with an untrained critic the advantages are noise."""
-    last_layer_scale: float = 0.01
-    """The actor's output layer is initialised at this fraction of the default (see _small_last_layer)."""
-
-    def __post_init__(self):
-        if self.schedule not in ("fixed", "adaptive"):
-            raise ValueError(f"PPO schedule {self.schedule!r} is not known; allowed: fixed, adaptive")
-
-    def rsl_rl(self) -> dict:
-        model = {"class_name": "MLPModel", "hidden_dims": list(self.hidden_dims), "activation": self.activation,
-                 "obs_normalization": True}
-        return {
-            "num_steps_per_env": self.num_steps_per_env,
-            "save_interval": 10**9,  # we checkpoint ourselves, atomically
-            "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
-            "multi_gpu": None,
-            "check_for_nan": True,
-            "logger": "tensorboard",
-            "algorithm": {"class_name": "PPO", "num_learning_epochs": self.num_learning_epochs,
-                          "num_mini_batches": self.num_mini_batches, "clip_param": self.clip_param,
-                          "gamma": self.gamma, "lam": self.lam, "value_loss_coef": self.value_loss_coef,
-                          "entropy_coef": self.entropy_coef, "learning_rate": self.learning_rate,
-                          "use_clipped_value_loss": self.clip_value_loss,
-                          "max_grad_norm": self.max_grad_norm, "schedule": self.schedule,
-                          "desired_kl": self.desired_kl},
-            "actor": {**model, "distribution_cfg": {"class_name": "GaussianDistribution",
-                                                    "init_std": self.init_std}},
-            "critic": dict(model),
-        }
-
-
-@dataclass(frozen=True)
-class CurriculumConfig:
-    """Automatic curriculum over the Table I ranges (``RandomizationRanges.scaled``). After every PPO
-    iteration the fall hazard, falls per episode length of walking (falls / env steps × episode length),
-    moves the level: up by ``step`` below ``up_below``, down by ``step`` above ``down_above``."""
-
-    enabled: bool = True
-    start: float = 0.2
-    step: float = 0.05
-    up_below: float = 0.3
-    down_above: float = 1.0
-
-    def __post_init__(self):
-        if not 0.0 <= self.start <= 1.0:
-            raise ValueError(f"curriculum start={self.start!r} is invalid; allowed: 0 <= start <= 1")
-        if not (0.0 < self.step <= 1.0 and 0.0 <= self.up_below < self.down_above):
-            raise ValueError(f"curriculum step={self.step!r}, up_below={self.up_below!r}, "
-                             f"down_above={self.down_above!r} are invalid; allowed: 0 < step <= 1, "
-                             "0 <= up_below < down_above")
-
-    def next_level(self, level: float, hazard: float) -> float:
-        if not self.enabled:
-            return 1.0
-        if hazard < self.up_below:
-            level += self.step
-        elif hazard > self.down_above:
-            level -= self.step
-        return float(np.clip(round(level, 6), 0.0, 1.0))
-
-
-ROLLOUTS = ("async", "sync")
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    env: EnvConfig = field(default_factory=EnvConfig)
-    ppo: PPOConfig = field(default_factory=PPOConfig)
-    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
-    iterations: int = 500
-    """PPO iterations; each is num_envs × num_steps_per_env policy steps (20 000 by default)."""
-    workers: int = 2
-    rollout: str = "async"
-    """How a PPO rollout is collected (``learn.workers``): ``async``, each worker runs the policy on its own
-    envs for the whole rollout; ``sync``, the main process runs the policy and every env step waits for all
-    workers (how the shipped π_RF was trained)."""
-    save_every: int = 5
-    seed: int = 0
-    val_every: int = 50
-    """Every this many iterations, evaluate the deterministic policy as ``res-all`` on a fixed validation
-    set (``resloco eval``'s draw with ``val_seed``) and keep the best in ``best.pt``; 0 disables. The
-    training return is not the eval's success: it is measured on the noisy policy, includes pushes and
-    off-centre payloads, and rewards tracking, so a run can improve its return while it loses on the eval."""
-    val_episodes: int = 100
-    val_seed: int = 2000
-    """The validation set's seed (the held-out eval uses 1000, training draws its own)."""
-    val_duration: float = 10.0
-    ray: str | None = None
-    """Run the workers as Ray actors on this cluster (``resloco.parallel.init_ray``: local, auto or an
-    address), and the validation as Ray tasks; None: local processes."""
-    val_disturbances: str = "none"
-    """``resloco eval --disturbances``: none (Table I only) or train (also pushes and payload positions)."""
-
-    def __post_init__(self):
-        from resloco.experiments.evaluate import DISTURBANCES
-
-        for name, ok, allowed in (("val_every", self.val_every >= 0, ">= 0"),
-                                  ("val_episodes", self.val_episodes >= 1, ">= 1"),
-                                  ("val_duration", self.val_duration > 0, "> 0")):
-            if not ok:
-                raise ValueError(f"train {name}={getattr(self, name)!r} is invalid; allowed: {allowed}")
-        if self.rollout not in ROLLOUTS:
-            raise ValueError(f"train rollout={self.rollout!r} is not known; allowed: {', '.join(ROLLOUTS)}")
-        if self.val_disturbances not in DISTURBANCES:
-            raise ValueError(f"train val_disturbances={self.val_disturbances!r} is not known; allowed: "
-                             f"{', '.join(DISTURBANCES)}")
 
 
 class _EpisodeStats:
@@ -267,7 +121,7 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
         cfg = replace(cfg, env=replace(cfg.env, seed=cfg.env.seed + 7919 * start_guess))
     level = cfg.curriculum.start if cfg.curriculum.enabled else 1.0
     if resume:
-        prev = _read_curve(os.path.join(out, "curve.csv"))
+        prev = read_curve(os.path.join(out, "curve.csv"))
         if prev and "level" in prev[-1]:  # the level the last saved iteration moved to
             level = cfg.curriculum.next_level(float(prev[-1]["level"]), float(prev[-1]["fall_hazard"]))
     from dataclasses import replace as _replace
@@ -312,7 +166,7 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
     afresh = resume and (reset_head or phase_shift or gamma_changed)
     warm_until = start + cfg.ppo.critic_warmup if afresh else cfg.ppo.critic_warmup
     curve_path = os.path.join(out, "curve.csv")
-    rows = _read_curve(curve_path) if resume else []
+    rows = read_curve(curve_path) if resume else []
     rows = [r for r in rows if int(r["iteration"]) < start]
     steps_per_it = cfg.env.num_envs * cfg.ppo.num_steps_per_env
     writer = None
@@ -375,7 +229,7 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
                 env.set_level(level)
             if (it + 1) % cfg.save_every == 0 or it + 1 == cfg.iterations:
                 _save(runner, ckpt, it)
-                _write_curve(curve_path, rows)
+                write_curve(curve_path, rows)
                 plot_curve(out)
     finally:
         if bar is not None:
@@ -536,49 +390,3 @@ def _load_run(path: str) -> dict:
     """A training checkpoint (``checkpoint.pt`` of a run folder), loaded safely."""
     return load_checkpoint(path, "--resume checkpoint", ("actor_state_dict", "critic_state_dict",
                                                           "optimizer_state_dict", "iter"), kind="pi_rf")
-
-
-def _write_curve(path: str, rows: list[dict]) -> None:
-    write_csv_rows(path, rows)  # a resumed run may add columns: the header is their union
-
-
-def _read_curve(path: str) -> list[dict]:
-    if not os.path.exists(path):
-        return []
-    with open(path) as f:
-        return list(csv.DictReader(f))
-
-
-def plot_curve(out: str) -> str | None:
-    """curve.png beside curve.csv: mean episode return, failure rate and throughput per iteration."""
-    rows = _read_curve(os.path.join(out, "curve.csv"))
-    if not rows:
-        return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    steps = np.array([float(r["policy_steps"]) for r in rows]) / 1e6
-    panels = [("mean_return", "mean episode return"), ("mean_episode_length", "mean episode length (ticks)"),
-              ("fall_hazard", "falls per 1000 env steps"), ("level", "curriculum level"),
-              ("kl", "KL per update"), ("val_success", "validation success (deterministic)")]
-    panels = [(k, lab) for k, lab in panels if any(r.get(k, "") != "" for r in rows)]
-    fig, axs = plt.subplots(len(panels), 1, figsize=(7, 2.2 * len(panels) + 0.5), sharex=True)
-    for ax, (key, label) in zip(np.atleast_1d(axs), panels):
-        y = np.array([float(r[key]) if r.get(key, "") != "" else np.nan for r in rows])
-        ok = ~np.isnan(y)  # validation rows are sparse: join their points
-        ax.plot(steps[ok], y[ok], lw=1, marker="o" if key == "val_success" else None, ms=3)
-        ax.set_ylabel(label)
-    axs[-1].set_xlabel("policy steps (millions)")
-    axs[0].set_title(f"PPO for π_RF: {os.path.basename(os.path.abspath(out))}")
-    fig.tight_layout()
-    path = os.path.join(out, "curve.png")
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=100, format="png"))
-    plt.close(fig)
-    return path
-
-
-def load_config(out: str) -> dict:
-    with open(os.path.join(out, "config.json")) as f:
-        return json.load(f)
