@@ -8,6 +8,8 @@
   state, replaying the same torques, for the same simulated time. Both are timed while trotting at
   0.5 m/s, after 1 s of untimed start-up (settling on four feet, command ramp).
 - ``realtime_factor_1`` / ``realtime_factor_100``: simulated seconds per wall second, summed over worlds.
+- ``mpc_tick_ms_compiled`` / ``overhead_ratio_compiled``: the same closed loop with ``MPCConfig.compiled``
+  (the per-world QPs assembled and solved in one compiled call), run after the numpy one.
 """
 
 from __future__ import annotations
@@ -50,13 +52,14 @@ class _Recorder:
         qp.solve = self._orig
 
 
-def _closed_loop(num_worlds: int, seconds: float, cmd=(0.5, 0.0, 0.0), warmup: float = 1.0):
+def _closed_loop(num_worlds: int, seconds: float, cmd=(0.5, 0.0, 0.0), warmup: float = 1.0,
+                 cfg: ControllerConfig = ControllerConfig()):
     """Trot for ``warmup`` s untimed (settling, command ramp), then time ``seconds`` of trotting.
     Returns the wall time, the torques applied while timed, the controller, and copies of the worlds'
     data at the start of the timed part (for the bare replay)."""
     sim = BatchSim([WorldConfig() for _ in range(num_worlds)])
     sim.reset()
-    ctl = Controller(num_worlds, ControllerConfig())
+    ctl = Controller(num_worlds, cfg)
     ctl.reset(RobotState.from_mujoco(sim.qpos, sim.qvel, sim.leg_bias))
     c = np.tile(cmd, (num_worlds, 1))
     for k in range(int(warmup / sim.dt)):
@@ -109,11 +112,21 @@ def bench_control(num_worlds: int = 100, seconds: float = 1.0) -> dict:
     stN = ctlN.mpc.stats
     tickN = np.asarray(stN.build_s) + np.asarray(stN.solve_s)
     solvers = _solver_comparison(rec.problems, float(np.median(stN.build_s) * 1e3))
+    from dataclasses import replace
+
+    c0 = ControllerConfig()
+    compiled = replace(c0, mpc=replace(c0.mpc, compiled=True))
+    _closed_loop(2, 0.05, cfg=compiled)  # compile the kernel outside the timing
+    wallC, tausC, ctlC, snapC = _closed_loop(num_worlds, seconds, cfg=compiled)
+    bareC = _bare(snapC, tausC)
+    stC = ctlC.mpc.stats
     return {
         "machine": f"{platform.processor() or platform.machine()}, {__import__('os').cpu_count()} cores",
         "solver": ControllerConfig().mpc.solver,
         "mpc_tick_ms": float(np.median(tickN) * 1e3),
         "mpc_tick_ms_single_world": float(np.median(tick) * 1e3),
+        "mpc_tick_ms_compiled": float(np.median(np.asarray(stC.build_s) + np.asarray(stC.solve_s)) * 1e3),
+        "overhead_ratio_compiled": float(wallC / bareC),
         "mpc_tick_ms_osqp": solvers["osqp"]["tick_ms"],
         "mpc_tick_ms_proxsuite": solvers["proxsuite"]["tick_ms"],
         "solvers_on_recorded_qps": solvers,
