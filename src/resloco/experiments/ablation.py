@@ -22,7 +22,7 @@ import numpy as np
 
 from resloco.experiments.episode import EpisodeConfig
 from resloco.experiments.evaluate import EVAL_CMD_RAMP, paired_against, run_variants, variant_stats
-from resloco.experiments.report import write_json
+from resloco.experiments.report import write_json, write_report
 from resloco.sim.randomize import RandomizationRanges, sample_batch
 from resloco.sim.terrain import TerrainConfig
 from resloco.sim.world import WorldConfig
@@ -135,11 +135,7 @@ def ablation_experiment(out: str = "runs/ablation", controllers=None, episodes: 
     ts = terrain_stats()
     write_json(os.path.join(out, "ablation.json"), {"cells": result, "terrain": ts, "episodes": episodes,
                                                     "seed": ABLATION_SEED})
-    md = _ablation_md(result, controllers, episodes, ts)
-    with open(os.path.join(out, "table3.md"), "w") as f:
-        f.write(md)
-    if verbose:
-        print(md)
+    write_report(os.path.join(out, "table3.md"), _ablation_md(result, controllers, episodes, ts), verbose)
     return result
 
 
@@ -212,12 +208,8 @@ def weights_experiment(out: str = "runs/weights", controllers=("vanilla-mpc", "r
                                                 "success_rate_strict": s["success_rate_strict"],
                                                 "rms_vel_error_mean": s["rms_vel_error_mean"]}
     write_json(os.path.join(out, "weights.json"), {"grid": grid, "episodes": episodes, "seed": WEIGHTS_SEED})
-    md = _weights_md(grid, episodes)
-    with open(os.path.join(out, "fig5.md"), "w") as f:
-        f.write(md)
     _plot_weights(grid, os.path.join(out, "fig5.png"))
-    if verbose:
-        print(md)
+    write_report(os.path.join(out, "fig5.md"), _weights_md(grid, episodes), verbose)
     return grid
 
 

@@ -12,7 +12,7 @@ import os
 import numpy as np
 
 from resloco.experiments.episode import EpisodeConfig, run_episodes
-from resloco.experiments.report import write_json
+from resloco.experiments.report import write_json, write_report
 from resloco.sim.randomize import RandomizationRanges, sample_batch
 from resloco.sim.world import WorldConfig
 
@@ -210,9 +210,5 @@ def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-const", "res-all"), out
     head = (f"Held-out set: {n} episodes (seed {seed}) of {duration:g} s drawn from Table I, "
             f"commands ramped in over {cmd_ramp:g} s"
             + (", with the training env's pushes and payload positions." if disturbances == "train" else "."))
-    md = eval_markdown(result, paired, vx, head)
-    with open(os.path.join(out, "eval.md"), "w") as fh:
-        fh.write(md)
-    if verbose:
-        print(md)
+    write_report(os.path.join(out, "eval.md"), eval_markdown(result, paired, vx, head), verbose)
     return result

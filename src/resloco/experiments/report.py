@@ -56,6 +56,18 @@ def write_json(path: str, obj) -> None:
     atomic_write(path, w)
 
 
+def write_report(path: str, text: str, verbose: bool = True) -> str:
+    """Write a markdown report atomically and, if ``verbose``, print it. Returns the text."""
+    def write(tmp):
+        with open(tmp, "w") as f:
+            f.write(text)
+
+    atomic_write(path, write)
+    if verbose:
+        print(text)
+    return text
+
+
 def write_csv_rows(path: str, rows: list[dict]) -> None:
     """Rows as CSV, written atomically; the header is the union of the rows' keys in first-seen order
     (rows written before a run gained a column get it empty). Nothing is written for no rows."""
