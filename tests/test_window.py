@@ -84,3 +84,26 @@ def test_window_estimates_a_constant_push_in_simulation():
     assert est_w == pytest.approx(est_a, rel=0.3)  # as the filtered analytic residual sees it
     before = tr_w["t"] < 0.95
     assert np.abs(tr_w["f_res"][before, 7]).mean() < 0.3 * force / mass
+
+
+def test_lagged_correlation_finds_a_known_lag():
+    from resloco.experiments.rd_compare import lagged_correlation
+
+    t = np.arange(0, 5, 0.01)
+    a = np.sin(2 * np.pi * 0.7 * t)
+    b = np.sin(2 * np.pi * 0.7 * (t - 0.12))  # b trails a by 0.12 s
+    r0, lag = lagged_correlation(a, b, 0.01)
+    assert lag == pytest.approx(0.12, abs=0.011) and r0 < 0.9
+
+
+def test_rd_compare_against_the_window_runs_both_on_the_same_run(tmp_path):
+    from dataclasses import replace
+
+    from resloco.experiments.rd_compare import rd_compare_experiment
+    from resloco.experiments.robustness import RobustnessScenario
+
+    sc = replace(RobustnessScenario(), t_payload=1.5, t_pushes=(2.5,), directions=((0.0, 1.0),), duration=3.2)
+    rep = rd_compare_experiment(str(tmp_path), estimator="ground-truth", scenario=sc, against="window")
+    r, lag = rep["correlation_and_lag_s"]["v̇_z"]
+    assert r > 0.5 and abs(lag) < 0.5  # both see the payload's weight
+    assert (tmp_path / "rd_compare.png").exists()

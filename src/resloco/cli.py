@@ -90,6 +90,9 @@ def _parser() -> argparse.ArgumentParser:
     x.add_argument("--rd-checkpoint", default=None,
                    help="rd-compare, robustness: π_RD checkpoint (default: the shipped one)")
     x.add_argument("--estimator", default="kf", help="rd-compare: state fed to π_RD: kf | ground-truth")
+    x.add_argument("--against", default="learned",
+                   help="rd-compare: the estimate beside the analytic residual: learned (π_RD) | window "
+                        "(resdyn-window)")
     x.add_argument("--payload", type=float, default=6.0, help="robustness: payload mass (kg)")
     x.add_argument("--push-force", type=float, default=60.0, help="robustness: push force (N)")
     x.add_argument("--push-sweep", default="40,60,80,100,120",
@@ -325,7 +328,7 @@ def cmd_experiment(a) -> int:
         from resloco.experiments.rd_compare import rd_compare_experiment
 
         check_estimator(a.estimator)
-        rd_compare_experiment(out, rd_checkpoint=a.rd_checkpoint, estimator=a.estimator)
+        rd_compare_experiment(out, rd_checkpoint=a.rd_checkpoint, estimator=a.estimator, against=a.against)
     elif a.name == "factors":
         from resloco.controllers import check_controller
         from resloco.experiments.factors import factors_experiment

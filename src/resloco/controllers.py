@@ -30,10 +30,12 @@ DEFAULT_POLICY = shipped("checkpoints/res_footstep/checkpoint.pt")
 """π_RF used by res-all unless another checkpoint is given."""
 DEFAULT_RD = shipped("checkpoints/res_dynamics/checkpoint.pt")
 """π_RD used by ``rd="learned"`` unless another checkpoint is given."""
-RD_KINDS = ("analytic", "learned", "analytic+learned")
+RD_KINDS = ("analytic", "learned", "analytic+learned", "window+analytic")
 """Residual-dynamics implementations: the filtered analytic residual (privileged: needs the true state
 change and the applied forces) or π_RD (proprioception only); "analytic+learned" drives with the
-analytic residual and runs π_RD beside it on the same inputs (recorded as ``f_res_shadow``)."""
+analytic residual and runs π_RD beside it on the same inputs (recorded as ``f_res_shadow``);
+"window+analytic" (resdyn-window only) drives with the sliding-window estimate and runs the analytic
+residual beside it."""
 
 
 def check_controller(name: str) -> str:
@@ -66,10 +68,17 @@ def make_controller(name: str, num_envs: int, cfg: ControllerConfig = Controller
         from resloco.residual.footstep import ConstantFootstepResidual
 
         ctl.footstep_policy = ConstantFootstepResidual(num_envs, phase_action=BEST_CONSTANT_PHASE)
+    if rd == "window+analytic" and name != "resdyn-window":
+        raise ValueError(f"residual dynamics {rd!r} is for resdyn-window only, not {name!r}")
     if name == "resdyn-window":
         from resloco.residual.window import WindowResidual
 
         ctl.rd = WindowResidual(num_envs, ctl.mass, ctl.inertia_b, dt=cfg.dt)
+        if rd == "window+analytic":
+            from resloco.residual.learned import ShadowResidual
+
+            ctl.rd = ShadowResidual(ctl.rd, AnalyticResidual(num_envs, ctl.mass, ctl.inertia_b, dt=cfg.dt,
+                                                            fc=rd_cutoff, source=rd_source))
     if name in ("res-dyn", "res-all", "res-const"):
         analytic = learned = None
         if rd in ("analytic", "analytic+learned"):
