@@ -59,9 +59,7 @@ class ControllerConfig:
     """Swing phase at which the foot's horizontal motion is complete."""
     kp_swing: tuple[float, float, float] = (1500.0, 1500.0, 1500.0)
     """Cartesian swing stiffness (N/m), trunk frame. A foot that lags its swing curve lands short and
-    its stance sweeps into the knee limit; at 800 N/m, 20 N s/m, combined commands near 1 m/s (v_x with
-    some v_y) fell in 22 % of clean episodes, at 1500, 40 in none (measured on an earlier version of
-    this controller)."""
+    its stance sweeps into the knee limit (the A/B behind the value: ``docs/design.md``)."""
     kd_swing: tuple[float, float, float] = (40.0, 40.0, 40.0)
     """Cartesian swing damping (N s/m)."""
     dt: float = 0.001
@@ -79,16 +77,14 @@ class ControllerConfig:
     settle_kp: float = 60.0
     """While settling after a reset, a joint PD towards the home posture is added to the MPC's stance
     torques (Nm/rad): force control alone lets the legs splay while a tilted or dropped robot lands
-    (without it 3 of 18 tilted/dropped starts walked off, with it 18; measured on an earlier version of
-    this controller)."""
+    (``docs/design.md``)."""
     settle_kd: float = 2.0
     """Joint damping of the settling PD (Nm s/rad)."""
     phase_residual_in_planner: bool = True
     """The planners use the phase rate the residual footstep module sets: time to touchdown, the MPC's
     contact plan, the Raibert term's stance time and the swing trajectory's duration all follow the
-    shortened (or stretched) segments. Without it (the fourth π_RF run and before) a phase residual moves
-    the contact switches while every plan still assumes the nominal 0.3 s: a constant speed-up of 1.6x
-    let 6 of 10 fast probe commands through, with it 9 (``benchmarks/speed_probe.py``)."""
+    shortened (or stretched) segments. Without it a phase residual moves the contact switches while
+    every plan still assumes the nominal 0.3 s (``benchmarks/speed_probe.py`` measures the difference)."""
     hold_foothold_residual: bool = True
     """A leg's foothold residual is the one set at the last MPC tick before it lifts off, held through
     its swing (the paper updates p_f⁺ at the contact switch). False: the residual set at every MPC tick

@@ -203,13 +203,8 @@ class MomentumContactDetector:
         dt: update period (s).
         gain: observer gain K (1/s); the torque estimate is a first-order lag with time constant 1/K.
         threshold: world-vertical foot force (N) at which the force-based contact probability is 0.5
-            (Go1 standing ~31 N per foot, trot stance ~60 N). 25 N (was 15 N): on 200 validation episodes
-            (seed 2000, not the eval set) res-all with π_RD on the KF survived 50.0 % with 25 N against
-            48.5 % with 15 N, tracked better (mean RMS velocity error 0.514 against 0.566 m/s) and its
-            velocity estimate erred less (0.118 against 0.123 m/s RMS); with the true contacts it
-            survived 51 % of the first 100 (15 N: 47 %). On the held-out eval the success stayed at
-            41.0 % and the tracking improved (0.578 against 0.591): within noise, as the README says.
-            (All measured with the KF of then, before its rolling-foot term.)
+            (Go1 standing ~31 N per foot, trot stance ~60 N). The A/B behind 25 N against 15 N is in
+            ``docs/design.md``.
         force_width: logistic width (N) of the force-based probability.
         plan_weight: weight of the planned contact in the fused probability (0 ignores the plan).
         hysteresis: contact switches on above 0.5 + hysteresis and off below 0.5 - hysteresis.
