@@ -148,6 +148,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--rollout", default="async",
                    help="async (each worker runs the policy on its envs for the whole rollout; default) | sync "
                         "(the main process runs the policy, every env step waits for all workers)")
+    t.add_argument("--compiled-mpc", action="store_true",
+                   help="solve the worlds' MPC QPs in one compiled call (MPCConfig.compiled; same forces to rounding)")
     t.add_argument("--leg-loop", default="compiled",
                    help="compiled (the nine leg ticks between two MPC ticks run world by world in one numba call; "
                         "default) | numpy (the batched numpy loop, which the shipped checkpoint was trained on)")
@@ -396,7 +398,11 @@ def cmd_train(a) -> int:
         from resloco.experiments.ablation import table3_train_ranges
 
         ranges = table3_train_ranges()
-    env = EnvConfig(num_envs=a.num_envs, seed=a.seed,
+    from resloco.control.controller import ControllerConfig
+
+    c0 = ControllerConfig()
+    ctl = replace(c0, mpc=replace(c0.mpc, compiled=True)) if a.compiled_mpc else c0
+    env = EnvConfig(num_envs=a.num_envs, seed=a.seed, controller=ctl,
                     ranges=replace(ranges, randomize_mpc_weights=a.randomize_mpc_weights),
                     dataset_dir=a.dataset, dataset_max_samples=a.dataset_max_samples,
                     dataset_env_stride=a.dataset_env_stride,
