@@ -21,6 +21,7 @@ resloco eval --controllers res-all:learned --episodes 200 --jobs 2 --out results
 mkdir -p runs
 python -c "from resloco.residual.footstep import write_constant_policy as w; w('runs/const_phase05.pt', 0.5)"
 resloco eval --controllers res-all --policy runs/const_phase05.pt --episodes 200 --jobs 2 --out results/eval200_const_phase
+resloco eval --controllers res-const --episodes 200 --seed 1000 --jobs 2 --out results/eval200_res_const
 resloco experiment robustness --controllers res-all --policy runs/const_phase05.pt --out results/robustness_const_phase
 # the best constant policy on the validation episodes: the reference a trained π_RF must beat
 python benchmarks/constant_phase_sweep.py --episodes 100 > results/constant_phase_sweep.md
