@@ -57,7 +57,7 @@ def test_time_out_is_not_a_failure_and_failure_is_not_a_time_out():
 def test_smoke_training_checkpoint_and_resume(tmp_path, workers, rollout):
     cfg = TrainConfig(env=EnvConfig(num_envs=4, seed=1, ranges=FLAT),
                       ppo=PPOConfig(num_steps_per_env=8, critic_warmup=0), iterations=2, workers=workers,
-                      rollout=rollout, save_every=1)
+                      rollout=rollout, save_every=1, val_every=0)
     out = str(tmp_path / "run")
     train(cfg, out, progress=False)
     ck = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)
@@ -100,7 +100,8 @@ def test_async_rollout_trains_exactly_as_the_sync_loop_in_one_process(tmp_path):
     # actions as rsl_rl's act / process_env_step loop, so the whole update must come out bit-identical;
     # episodes of 5 ticks make time-outs (bootstrapped) happen inside the 12-step rollout
     cfg = TrainConfig(env=EnvConfig(num_envs=3, seed=4, ranges=FLAT, episode_length=5),
-                      ppo=PPOConfig(num_steps_per_env=12, critic_warmup=0), iterations=2, workers=1, save_every=1)
+                      ppo=PPOConfig(num_steps_per_env=12, critic_warmup=0), iterations=2, workers=1, save_every=1,
+                      val_every=0)
     cks = {}
     for mode in ("sync", "async"):
         train(replace(cfg, rollout=mode), str(tmp_path / mode), progress=False)
@@ -121,7 +122,7 @@ def test_async_rollout_in_worker_processes_is_consistent():
 
     from resloco.learn.workers import ParallelEnv
 
-    cfg = TrainConfig(env=EnvConfig(num_envs=4, seed=2, ranges=FLAT), ppo=PPOConfig(num_steps_per_env=6))
+    cfg = TrainConfig(env=EnvConfig(num_envs=4, seed=2, ranges=FLAT), ppo=PPOConfig(num_steps_per_env=6), val_every=0)
     env = ParallelEnv(cfg.env, workers=2)
     try:
         runner = OnPolicyRunner(env, cfg.ppo.rsl_rl(), log_dir=None, device="cpu")
@@ -170,7 +171,7 @@ def test_curriculum_scales_the_ranges_and_moves_with_the_fall_hazard():
 def test_resume_continues_the_curriculum_level(tmp_path):
     cur = CurriculumConfig(start=0.4, step=0.1, up_below=1e9, down_above=2e9)  # always up
     cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=1, ranges=FLAT), ppo=PPOConfig(num_steps_per_env=4),
-                      iterations=2, workers=1, save_every=1, curriculum=cur)
+                      iterations=2, workers=1, save_every=1, curriculum=cur, val_every=0)
     out = str(tmp_path / "run")
     train(cfg, out, progress=False)
     train(replace(cfg, iterations=3), out, resume=True, progress=False)
@@ -198,7 +199,8 @@ def test_validation_pass_keeps_the_best_policy(tmp_path):
 
 def test_freeze_hidden_trains_only_the_output_layer(tmp_path):
     cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=1, ranges=FLAT),
-                      ppo=PPOConfig(num_steps_per_env=8, critic_warmup=0), iterations=1, workers=1, save_every=1)
+                      ppo=PPOConfig(num_steps_per_env=8, critic_warmup=0), iterations=1, workers=1, save_every=1,
+                      val_every=0)
     out = str(tmp_path / "run")
     train(cfg, out, progress=False)
     before = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)["actor_state_dict"]
@@ -214,7 +216,8 @@ def test_freeze_hidden_trains_only_the_output_layer(tmp_path):
 
 def test_critic_warmup_keeps_the_actor_then_releases_it(tmp_path):
     cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=1, ranges=FLAT),
-                      ppo=PPOConfig(num_steps_per_env=8, critic_warmup=2), iterations=1, workers=1, save_every=1)
+                      ppo=PPOConfig(num_steps_per_env=8, critic_warmup=2), iterations=1, workers=1, save_every=1,
+                      val_every=0)
     out = str(tmp_path / "run")
     cks = []
     for n in (1, 2, 3):
@@ -262,7 +265,7 @@ def test_deployed_policy_matches_the_trained_actor(tmp_path):
     from resloco.residual.footstep import PolicyFootstepResidual
 
     cfg = TrainConfig(env=EnvConfig(num_envs=4, seed=2, ranges=FLAT), ppo=PPOConfig(num_steps_per_env=8),
-                      iterations=1, workers=1, save_every=1)
+                      iterations=1, workers=1, save_every=1, val_every=0)
     out = str(tmp_path / "run")
     train(cfg, out, progress=False)
     env = ResidualFootstepEnv(cfg.env)
@@ -280,7 +283,7 @@ def test_res_all_runs_closed_loop_from_a_checkpoint(tmp_path):
     from resloco.experiments.episode import EpisodeConfig, run_episodes
 
     cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=3, ranges=FLAT), ppo=PPOConfig(num_steps_per_env=4),
-                      iterations=1, workers=1, save_every=1)
+                      iterations=1, workers=1, save_every=1, val_every=0)
     out = str(tmp_path / "run")
     train(cfg, out, progress=False)
     res = run_episodes([EpisodeConfig(cmd=(0.3, 0, 0), duration=1.0)], controller="res-all",
@@ -318,7 +321,7 @@ def test_payload_position_is_drawn_per_episode_within_its_range():
 def test_phase_bias_starts_a_fresh_run_there_and_shifts_a_resumed_one(tmp_path):
     cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=1, ranges=FLAT),
                       ppo=PPOConfig(num_steps_per_env=4, critic_warmup=1, phase_init_bias=0.5), iterations=1,
-                      workers=1, save_every=1)
+                      workers=1, save_every=1, val_every=0)
     out = str(tmp_path / "run")
     train(cfg, out, progress=False)
     b0 = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=False)["actor_state_dict"]["mlp.4.bias"].clone()
@@ -342,7 +345,7 @@ def test_phase_bias_starts_a_fresh_run_there_and_shifts_a_resumed_one(tmp_path):
 def test_resume_with_another_gamma_retrains_the_critic_first(tmp_path):
     cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=1, ranges=FLAT),
                       ppo=PPOConfig(num_steps_per_env=4, critic_warmup=1, learning_rate=1e-2), iterations=2,
-                      workers=1, save_every=1)
+                      workers=1, save_every=1, val_every=0)
     out = str(tmp_path / "run")
     train(cfg, out, progress=False)  # iteration 0 critic only, iteration 1 moves the actor
     ck = os.path.join(out, "checkpoint.pt")
@@ -379,7 +382,7 @@ def test_a_worker_that_dies_is_restarted_and_the_rollout_completes():
 
     from resloco.learn.workers import ParallelEnv
 
-    cfg = TrainConfig(env=EnvConfig(num_envs=4, seed=3, ranges=FLAT), ppo=PPOConfig(num_steps_per_env=4))
+    cfg = TrainConfig(env=EnvConfig(num_envs=4, seed=3, ranges=FLAT), ppo=PPOConfig(num_steps_per_env=4), val_every=0)
     env = ParallelEnv(cfg.env, workers=2)
     try:
         runner = OnPolicyRunner(env, cfg.ppo.rsl_rl(), log_dir=None, device="cpu")

@@ -155,7 +155,7 @@ def test_onnx_export_matches_pytorch(tmp_path):
     flat = RandomizationRanges(terrain_kinds=("flat",), terrain_probs=(1.0,))
     run = str(tmp_path / "run")
     train(TrainConfig(env=EnvConfig(num_envs=2, seed=4, ranges=flat), ppo=PPOConfig(num_steps_per_env=4),
-                      iterations=1, workers=1, save_every=1), run, progress=False)
+                      iterations=1, workers=1, save_every=1, val_every=0), run, progress=False)
     policy = os.path.join(run, "checkpoint.pt")
     rd = str(tmp_path / "rd.pt")
     net = make_net(2)
