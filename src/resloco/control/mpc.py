@@ -205,7 +205,7 @@ class ConvexMPC:
 
     def _solve_compiled(self, P, f_full, contact, t0: float) -> np.ndarray:
         """The per-world QPs of :meth:`solve` assembled and solved in one compiled call (``cfg.compiled``)."""
-        from resloco.control.mpc_kernel import daqp_symbols, kernel, scratch_for
+        from resloco.control.mpc_kernel import daqp_settings, kernel, scratch_for
 
         cfg, N = self.cfg, P.shape[0]
         pats = [self._pattern(contact[n].tobytes(), contact[n]) for n in range(N)]
@@ -228,7 +228,7 @@ class ConvexMPC:
             self._work = (np.zeros(16, dtype=np.int64), np.zeros(16, dtype=np.int64), sc[:5], *sc[5:])
         kernel()(np.ascontiguousarray(P), f_full, self.S2, cfg.horizon, offs, J3, L3, f_nom, leg0, nfs, slot_idx,
                  warm_idx, cfg.w_u, cfg.mu, cfg.f_min, cfg.f_max, cfg.warm_start, lam, self.last_u, out, ok,
-                 daqp_symbols()[2], *self._work)
+                 daqp_settings(), *self._work)
         t2 = time.perf_counter()
         self.stats.failures += int((~ok).sum())
         self.stats.solver_s += t2 - t1

@@ -10,7 +10,7 @@ reference: ``tests/test_mpc.py`` checks the two against each other.
 
 daqp's ``daqp_quadprog`` and ``daqp_dual_init_active`` are called through their C symbols in the
 extension module that the ``daqp`` package ships; the structs are passed as int64 buffers laid out as
-daqp's ``DAQPProblem`` and ``DAQPResult`` (``check_layout`` compares against ``daqp.solve`` once).
+daqp's ``DAQPProblem`` and ``DAQPResult``.
 """
 
 from __future__ import annotations
@@ -27,29 +27,23 @@ LIVE_TU = np.array([0, 1, 4, 5, 10, 11, 14, 15], dtype=np.int64)
 
 
 @lru_cache(maxsize=1)
-def daqp_symbols() -> tuple[int, int, np.ndarray]:
-    """(address of daqp_quadprog, address of daqp_dual_init_active, default settings buffer)."""
-    import daqp
-
-    lib = ctypes.CDLL(daqp.__file__)
-    settings = np.zeros(256, dtype=np.uint8)  # larger than DAQPSettings
-    lib.daqp_default_settings.argtypes = [ctypes.c_void_p]
-    lib.daqp_default_settings.restype = None
-    lib.daqp_default_settings(settings.ctypes.data)
-    qp = ctypes.cast(lib.daqp_quadprog, ctypes.c_void_p).value
-    dual = ctypes.cast(lib.daqp_dual_init_active, ctypes.c_void_p).value
-    return qp, dual, settings
+def daqp_settings() -> np.ndarray:
+    """daqp's default settings, written by ``daqp_default_settings`` into a buffer larger than the struct."""
+    settings = np.zeros(256, dtype=np.uint8)
+    _library().daqp_default_settings(settings.ctypes.data)
+    return settings
 
 
 @lru_cache(maxsize=1)
-def _functions():
+def _library():
+    """daqp's extension module, with the C signatures of the three functions used here."""
     import daqp
 
     lib = ctypes.CDLL(daqp.__file__)
-    quadprog, dual_init = lib.daqp_quadprog, lib.daqp_dual_init_active
-    quadprog.argtypes, quadprog.restype = [ctypes.c_void_p] * 3, None
-    dual_init.argtypes, dual_init.restype = [ctypes.c_void_p] * 2, None
-    return quadprog, dual_init, daqp_symbols()[2]
+    for name, nargs in (("daqp_default_settings", 1), ("daqp_quadprog", 3), ("daqp_dual_init_active", 2)):
+        f = getattr(lib, name)
+        f.argtypes, f.restype = [ctypes.c_void_p] * nargs, None
+    return lib
 
 
 @numba.njit(cache=False, nogil=True)
@@ -121,7 +115,8 @@ def scratch_for(horizon: int) -> tuple:
 @lru_cache(maxsize=1)
 def kernel():
     """The compiled batch solve (built on first use, so importing this module costs nothing)."""
-    quadprog, dual_init, _ = _functions()
+    lib = _library()
+    quadprog, dual_init = lib.daqp_quadprog, lib.daqp_dual_init_active
 
     @numba.njit(cache=False, nogil=True)
     def solve_batch(P, f_full, S2, H, offs, J3, L3, f_nom, first_leg, nfs, slot_idx, warm_idx,
