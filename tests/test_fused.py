@@ -13,8 +13,8 @@ from resloco.planning.gait import GaitConfig
 from resloco.sim.world import Push
 
 
-def _pair(tmp_path, controller: ControllerConfig):
-    cfg = EnvConfig(num_envs=4, seed=7, controller=controller, fused_leg_loop=False,
+def _pair(tmp_path, controller: ControllerConfig, episode_length: int = 1000):
+    cfg = EnvConfig(num_envs=4, seed=7, controller=controller, fused_leg_loop=False, episode_length=episode_length,
                     dataset_dir=str(tmp_path / "a"))
     a = ResidualFootstepEnv(cfg)
     b = ResidualFootstepEnv(replace(cfg, fused_leg_loop=True, dataset_dir=str(tmp_path / "b")))
@@ -27,15 +27,30 @@ def _pair(tmp_path, controller: ControllerConfig):
     return a, b
 
 
-@pytest.mark.parametrize("controller", [
-    ControllerConfig(),
-    ControllerConfig(gait=GaitConfig(name="stand"), stance_bias=False, settle_kp=0.0, settle_kd=0.0),
-], ids=["trot", "stand-no-bias-no-settle-pd"])
-def test_fused_leg_loop_matches_numpy(tmp_path, controller):
-    a, b = _pair(tmp_path, controller)
+_C = ControllerConfig()
+CONFIGS = {  # every ControllerConfig field the leg ticks read, and the footstep-residual modes around them
+    "trot": _C,
+    "stand-no-bias-no-settle-pd": replace(_C, gait=GaitConfig(name="stand"), stance_bias=False, settle_kp=0.0,
+                                          settle_kd=0.0),
+    "no-leg-compensation": replace(_C, compensate_legs=False),
+    "swing-shape": replace(_C, swing_height=0.12, swing_xy_start=0.1, swing_xy_end=0.9,
+                           kp_swing=(900.0, 1100.0, 1300.0), kd_swing=(20.0, 30.0, 50.0)),
+    "gait-timing": replace(_C, gait=GaitConfig(t_stance=0.25, t_swing=0.2, settle_time=0.1, settle_tilt=0.2)),
+    "per-tick-residuals": replace(_C, hold_foothold_residual=False, hold_phase_residual=False),
+    "per-leg-phase": replace(_C, phase_residual="per_leg", phase_residual_in_planner=False),
+    "blind-footholds": replace(_C, foothold_map=None),
+    "compiled-mpc": replace(_C, mpc=replace(_C.mpc, compiled=True)),
+}
+
+
+@pytest.mark.parametrize("name", list(CONFIGS))
+def test_fused_leg_loop_matches_numpy(tmp_path, name):
+    controller = CONFIGS[name]
+    # a time-out at step 45 resets every env mid-test: the loop must follow the reset and the new settling
+    a, b = _pair(tmp_path, controller, episode_length=45)
     g = torch.Generator().manual_seed(3)
-    pushed = swung = False
-    for _ in range(45):  # 0.45 s: settling (0.3 s or more), the trot's first switches, both pushes
+    pushed = swung = reset = False
+    for _ in range(55):  # settling (0.3 s or more), the trot's first switches, both pushes, a reset
         act = 0.5 * torch.randn(4, 16, generator=g)
         oa, ra, da, _ = a.step(act)
         ob, rb, db, _ = b.step(act)
@@ -55,7 +70,8 @@ def test_fused_leg_loop_matches_numpy(tmp_path, controller):
         np.testing.assert_allclose(ob["policy"].numpy(), oa["policy"].numpy(), rtol=0, atol=1e-5)
         np.testing.assert_allclose(rb.numpy(), ra.numpy(), rtol=0, atol=1e-6)
         assert a.ctl.tick == b.ctl.tick
-    assert pushed
+        reset |= bool(da.any())
+    assert pushed and reset
     if controller.gait.name == "trot":
         assert swung, "the trot never lifted a foot: the test missed the swing path"
     assert b._fused.timers[0] > 0 and b._fused.timers[1] > 0

@@ -10,6 +10,8 @@
 - ``realtime_factor_1`` / ``realtime_factor_100``: simulated seconds per wall second, summed over worlds.
 - ``mpc_tick_ms_compiled`` / ``overhead_ratio_compiled``: the same closed loop with ``MPCConfig.compiled``
   (the per-world QPs assembled and solved in one compiled call), run after the numpy one.
+- ``residual_dynamics``: the cost of res-dyn's analytic residual and resdyn-window's sliding-window
+  regression per world and MPC tick, beside the MPC tick of the same closed loop (:func:`residual_cost`).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import numpy as np
 from resloco.control import qp
 from resloco.control.controller import Controller, ControllerConfig
 from resloco.control.state import RobotState
+from resloco.controllers import make_controller
 from resloco.sim.batch import BatchSim
 from resloco.sim.world import WorldConfig
 
@@ -53,19 +56,23 @@ class _Recorder:
 
 
 def _closed_loop(num_worlds: int, seconds: float, cmd=(0.5, 0.0, 0.0), warmup: float = 1.0,
-                 cfg: ControllerConfig = ControllerConfig()):
+                 cfg: ControllerConfig = ControllerConfig(), name: str | None = None, time_rd: bool = False):
     """Trot for ``warmup`` s untimed (settling, command ramp), then time ``seconds`` of trotting.
     Returns the wall time, the torques applied while timed, the controller, and copies of the worlds'
-    data at the start of the timed part (for the bare replay)."""
+    data at the start of the timed part (for the bare replay). ``name``: a controller of
+    :mod:`resloco.controllers` instead of the bare nominal controller; ``time_rd``: its residual dynamics
+    wrapped in a timer (:class:`_TimedResidual`) for the timed part."""
     sim = BatchSim([WorldConfig() for _ in range(num_worlds)])
     sim.reset()
-    ctl = Controller(num_worlds, cfg)
+    ctl = Controller(num_worlds, cfg) if name is None else make_controller(name, num_worlds, cfg)
     ctl.reset(RobotState.from_mujoco(sim.qpos, sim.qvel, sim.leg_bias))
     c = np.tile(cmd, (num_worlds, 1))
     for k in range(int(warmup / sim.dt)):
         sim.step(ctl.step(RobotState.from_mujoco(sim.qpos, sim.qvel, sim.leg_bias), c * min(1.0, k / 500)))
     snapshot = [copy.copy(w.data) for w in sim.worlds]
     ctl.mpc.stats = type(ctl.mpc.stats)()
+    if time_rd:
+        ctl.rd = _TimedResidual(ctl.rd)
     n = int(seconds / sim.dt)
     taus = np.zeros((n, num_worlds, 12))
     t0 = time.perf_counter()
@@ -99,6 +106,44 @@ def _solver_comparison(problems, build_ms: float) -> dict:
             dev.append(np.abs(x - x_ref).max() if ok else np.inf)
         out[name] = {"solve_ms": float(np.median(times) * 1e3), "tick_ms": float(np.median(times) * 1e3 + build_ms),
                      "max_dev_N": float(np.max(dev)), "median_dev_N": float(np.median(dev))}
+    return out
+
+
+class _TimedResidual:
+    """Wraps a controller's residual dynamics, summing the time spent in ``observe`` and ``value``."""
+
+    def __init__(self, rd):
+        self.rd, self.seconds, self.values = rd, 0.0, 0
+
+    def __getattr__(self, name):
+        return getattr(self.rd, name)
+
+    def observe(self, *args, **kwargs):
+        t0 = time.perf_counter()
+        self.rd.observe(*args, **kwargs)
+        self.seconds += time.perf_counter() - t0
+
+    def value(self):
+        t0 = time.perf_counter()
+        out = self.rd.value()
+        self.seconds += time.perf_counter() - t0
+        self.values += 1
+        return out
+
+
+def residual_cost(num_worlds: int = 100, seconds: float = 0.5) -> dict:
+    """Time per world and MPC tick (its 10 observations at 1 kHz and the value at the MPC tick) of the
+    residual dynamics of res-dyn (the filtered analytic residual) and resdyn-window (the sliding-window
+    regression), each in its own closed loop of ``num_worlds`` trotting worlds, beside the MPC tick of
+    the same run."""
+    out = {}
+    for name in ("res-dyn", "resdyn-window"):
+        _, _, ctl, _ = _closed_loop(num_worlds, seconds, name=name, time_rd=True)
+        st, timed = ctl.mpc.stats, ctl.rd
+        ms = 1e3 * timed.seconds / max(1, timed.values) / num_worlds
+        out[name] = {"rd_ms_per_world_tick": float(ms),
+                     "mpc_tick_ms": float(np.median(np.asarray(st.build_s) + np.asarray(st.solve_s)) * 1e3)}
+    out["window_over_analytic"] = out["resdyn-window"]["rd_ms_per_world_tick"] / out["res-dyn"]["rd_ms_per_world_tick"]
     return out
 
 
@@ -139,6 +184,7 @@ def bench_control(num_worlds: int = 100, seconds: float = 1.0) -> dict:
         "bare_realtime_factor_" + str(num_worlds): float(num_worlds * seconds / bareN),
         "num_worlds": num_worlds,
         "simulated_seconds": seconds,
+        "residual_dynamics": residual_cost(num_worlds, min(seconds, 0.5)),
     }
 
 

@@ -173,14 +173,10 @@ class LinearKF:
         slip_gate: slip rejection (m/s; None or 0 turns it off). A stance leg whose kinematic velocity
             measurement is ``d`` away from the predicted base velocity has its trust scaled by
             ``1 / (1 + (d / slip_gate)**2)``: a slipping foot stops dragging the estimate. The default,
-            0.3 m/s, is three times ``meas_noise_vel``. On 100 validation episodes (seed 2000) res-dyn with
-            π_RD on this filter survived 32 % with it, 27 % without it, and 33 % with 0.15.
+            0.3 m/s, is three times ``meas_noise_vel`` (the A/B behind it: ``docs/design.md``).
         foot_rolling: add the rolling foot sphere's centre velocity to the per-leg velocity measurement
             (module docstring). A still sphere centre, without it, is biased: the centre of a 23 mm sphere
-            on a leg that sweeps through stance moves at several cm/s. On 400 validation episodes (seed
-            2000) res-all with π_RD on this filter: velocity-estimate error 0.141 m/s with it against
-            0.177 without, success 47.0 % against 46.25 % (11 / 8 episodes), mean RMS velocity error
-            0.516 against 0.525.
+            on a leg that sweeps through stance moves at several cm/s (the A/B: ``docs/design.md``).
     """
 
     def __init__(

@@ -1,0 +1,5 @@
+import sys
+
+from resloco.cli import main
+
+sys.exit(main())
