@@ -12,9 +12,13 @@ resloco experiment robustness --controllers $ROB --out results/robustness
 resloco experiment robustness --controllers $ROB --payload 3 --out results/robustness_3kg
 resloco experiment rd-compare --estimator ground-truth --out results/rd_compare_gt
 resloco experiment rd-compare --estimator kf --out results/rd_compare
+resloco experiment rd-compare --against window --estimator ground-truth --out results/rd_compare_window
+resloco experiment ablation --controllers vanilla-mpc,res-dyn,resdyn-window,res-const,res-all --out results/ablation
+resloco experiment weights --controllers vanilla-mpc,res-all --out results/weights
 resloco experiment sweep --out results/sweep
 resloco experiment factors --controllers vanilla-mpc,res-dyn --episodes 50 --out results/factors
-resloco eval --controllers $ROB --episodes 200 --jobs 2 --out results/eval200
+resloco eval --controllers vanilla-mpc,res-dyn,res-const,res-all,res-dyn:learned,res-dyn:learned:kf,res-all:learned:kf \
+  --episodes 200 --jobs 2 --out results/eval200
 # the deployable gap split into π_RD's part and the KF's: res-all with π_RD on ground truth
 resloco eval --controllers res-all:learned --episodes 200 --jobs 2 --out results/eval200_resall_learned_gt
 # the reference row: π_RF's starting point, a constant phase action of 0.5 and zero footholds

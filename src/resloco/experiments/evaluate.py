@@ -167,6 +167,14 @@ def eval_markdown(result: dict, paired: dict, vx: np.ndarray, head: str) -> str:
                   f"| variant | only it | only {names[0]} | p |", "| --- | --- | --- | --- |"]
         for name, c in paired.items():
             lines.append(f"| {name} | {c['only_this']} | {c['only_first']} | {c['p_sign_test']:.3f} |")
+    if "res-all" in result and names[0] != "res-all" and len(names) > 2:
+        lines += ["", "Paired on the same episodes, res-all against each variant (episodes only res-all survived, "
+                  "only the other survived, sign test; the strict rule beside):", "",
+                  "| against | only res-all | only it | p | strict: only res-all | only it | p |",
+                  "| --- | --- | --- | --- | --- | --- | --- |"]
+        for name, c in paired_against(result, "res-all").items():
+            lines.append(f"| {name} | {c['only_first']} | {c['only_this']} | {c['p_sign_test']:.3f} | "
+                         f"{c['only_first_strict']} | {c['only_this_strict']} | {c['p_sign_test_strict']:.3f} |")
     return "\n".join(lines) + "\n"
 
 
