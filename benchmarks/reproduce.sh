@@ -4,12 +4,12 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL=${MUJOCO_GL:-egl}
-ROB=vanilla-mpc,res-dyn,res-all,res-dyn:learned,res-dyn:learned:kf,res-all:learned:kf
+ROB=vanilla-mpc,res-dyn,res-const,res-all,res-dyn:learned,res-dyn:learned:kf,res-all:learned:kf
 resloco experiment nominal --out results/nominal
 python benchmarks/kf_bias.py > results/kf_bias.md
 python benchmarks/kf_bias.py --no-rolling > results/kf_bias_no_rolling.md
 resloco experiment robustness --controllers $ROB --out results/robustness
-resloco experiment robustness --controllers $ROB --payload 3 --out results/robustness_3kg
+resloco experiment robustness --controllers $ROB --payload 3 --push-sweep "" --out results/robustness_3kg
 resloco experiment rd-compare --estimator ground-truth --out results/rd_compare_gt
 resloco experiment rd-compare --estimator kf --out results/rd_compare
 resloco experiment rd-compare --against window --estimator ground-truth --out results/rd_compare_window
@@ -17,19 +17,13 @@ resloco experiment ablation --controllers vanilla-mpc,res-dyn,resdyn-window,res-
 resloco experiment weights --controllers vanilla-mpc,res-all --out results/weights
 resloco experiment sweep --out results/sweep
 resloco experiment factors --controllers vanilla-mpc,res-dyn --episodes 50 --out results/factors
-resloco eval --controllers vanilla-mpc,res-dyn,res-const,res-all,res-dyn:learned,res-dyn:learned:kf,res-all:learned:kf \
-  --episodes 200 --jobs 2 --out results/eval200
+resloco eval --controllers $ROB --episodes 200 --jobs 2 --out results/eval200
 # the deployable gap split into π_RD's part and the KF's: res-all with π_RD on ground truth
 resloco eval --controllers res-all:learned --episodes 200 --jobs 2 --out results/eval200_resall_learned_gt
-# the reference row: π_RF's starting point, a constant phase action of 0.5 and zero footholds
-mkdir -p runs
-python -c "from resloco.residual.footstep import write_constant_policy as w; w('runs/const_phase05.pt', 0.5)"
-resloco eval --controllers res-all --policy runs/const_phase05.pt --episodes 200 --jobs 2 --out results/eval200_const_phase
-resloco eval --controllers res-const --episodes 200 --seed 1000 --jobs 2 --out results/eval200_res_const
-resloco experiment robustness --controllers res-all --policy runs/const_phase05.pt --out results/robustness_const_phase
 # the best constant policy on the validation episodes: the reference a trained π_RF must beat
 python benchmarks/constant_phase_sweep.py --episodes 100 > results/constant_phase_sweep.md
 if [ -d runs/rd_dataset_v67 ]; then python benchmarks/rd_r2_split.py runs/rd_dataset_v67 checkpoints/res_dynamics/checkpoint.pt; fi
 python benchmarks/speed_probe.py > results/speed_probe.txt
 resloco bench --json benchmarks/bench.json
+resloco bench eval --json benchmarks/bench_eval.json
 resloco bench train --json benchmarks/bench_train.json
