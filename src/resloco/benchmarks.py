@@ -29,6 +29,9 @@ from resloco.control import qp
 from resloco.control.controller import Controller, ControllerConfig
 from resloco.control.state import RobotState
 from resloco.controllers import make_controller
+from resloco.learn.env import EnvConfig, ResidualFootstepEnv
+from resloco.learn.train import PPOConfig, TrainConfig, train
+from resloco.learn.workers import worker_configs
 from resloco.sim.batch import BatchSim
 from resloco.sim.world import WorldConfig
 
@@ -201,7 +204,6 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
 
     ``numpy_leg_loop``: also run the headline rollout with the batched numpy leg loop instead of the
     compiled one (``EnvConfig.fused_leg_loop=False``), for the ratio between the two in the same run."""
-    from resloco.learn.env import EnvConfig, ResidualFootstepEnv
 
     env_cfg = EnvConfig(num_envs=num_envs, seed=123)
     # bare physics of the same worlds (one process: the per-core rate, x workers for the machine)
@@ -265,8 +267,6 @@ def _bare_steps(worlds, n_phys: int, run: int = BARE_RUN) -> float:
 
 
 def _bare_worker(cfg, n_phys: int, barrier, queue) -> None:
-    from resloco.learn.env import ResidualFootstepEnv
-
     env = ResidualFootstepEnv(cfg)
     worlds = [(w.model, w.data) for w in env.sim.worlds]
     barrier.wait()
@@ -278,8 +278,6 @@ def _bare_concurrent(env_cfg, workers: int, n_phys: int) -> float:
     (the training's layout): what the machine's cores give together right now. On a shared host this can
     be far below ``workers`` times the one-process rate, and it moves from minute to minute."""
     import multiprocessing as mp
-
-    from resloco.learn.workers import worker_configs
 
     ctx = mp.get_context("spawn")
     barrier, queue = ctx.Barrier(workers), ctx.Queue()
@@ -297,8 +295,6 @@ def _train_run(env_cfg, workers: int, iterations: int, steps_per_env: int, rollo
     """A short training run with ``rollout``; its throughput and where its time went."""
     import csv
     import tempfile
-
-    from resloco.learn.train import PPOConfig, TrainConfig, train
 
     cfg = TrainConfig(env=env_cfg, ppo=PPOConfig(num_steps_per_env=steps_per_env, critic_warmup=0),
                       iterations=iterations, workers=workers, rollout=rollout, save_every=10**9)

@@ -9,6 +9,9 @@ from pathlib import Path
 
 from resloco.control.controller import Controller, ControllerConfig
 from resloco.residual.dynamics import SOURCES, AnalyticResidual
+from resloco.residual.footstep import ConstantFootstepResidual, PolicyFootstepResidual
+from resloco.residual.learned import LearnedResidual, ShadowResidual
+from resloco.residual.window import WindowResidual
 
 CONTROLLERS = ("vanilla-mpc", "res-dyn", "res-all", "res-const", "resdyn-window")
 """Available now; the learned ablation variants arrive later. ``res-const`` is res-dyn with the best
@@ -61,22 +64,14 @@ def make_controller(name: str, num_envs: int, cfg: ControllerConfig = Controller
     ctl = Controller(num_envs, cfg)
     ctl.footstep_policy = None
     if name == "res-all":
-        from resloco.residual.footstep import PolicyFootstepResidual
-
         ctl.footstep_policy = PolicyFootstepResidual(policy or DEFAULT_POLICY, num_envs)
     elif name == "res-const":
-        from resloco.residual.footstep import ConstantFootstepResidual
-
         ctl.footstep_policy = ConstantFootstepResidual(num_envs, phase_action=BEST_CONSTANT_PHASE)
     if rd == "window+analytic" and name != "resdyn-window":
         raise ValueError(f"residual dynamics {rd!r} is for resdyn-window only, not {name!r}")
     if name == "resdyn-window":
-        from resloco.residual.window import WindowResidual
-
         ctl.rd = WindowResidual(num_envs, ctl.mass, ctl.inertia_b, dt=cfg.dt)
         if rd == "window+analytic":
-            from resloco.residual.learned import ShadowResidual
-
             ctl.rd = ShadowResidual(ctl.rd, AnalyticResidual(num_envs, ctl.mass, ctl.inertia_b, dt=cfg.dt,
                                                             fc=rd_cutoff, source=rd_source))
     if name in ("res-dyn", "res-all", "res-const"):
@@ -84,12 +79,8 @@ def make_controller(name: str, num_envs: int, cfg: ControllerConfig = Controller
         if rd in ("analytic", "analytic+learned"):
             analytic = AnalyticResidual(num_envs, ctl.mass, ctl.inertia_b, dt=cfg.dt, fc=rd_cutoff, source=rd_source)
         if rd in ("learned", "analytic+learned"):
-            from resloco.residual.learned import LearnedResidual
-
             learned = LearnedResidual(rd_checkpoint or DEFAULT_RD, num_envs, ctl, decimation=cfg.decimation)
         if analytic is not None and learned is not None:
-            from resloco.residual.learned import ShadowResidual
-
             ctl.rd = ShadowResidual(analytic, learned)
         else:
             ctl.rd = analytic if analytic is not None else learned

@@ -15,7 +15,8 @@ import warnings
 
 import numpy as np
 
-from resloco.residual.footstep import DP_SCALE, DPHI_SCALE, NUM_OBS, PolicyFootstepResidual
+from resloco.files import atomic_write
+from resloco.residual.footstep import DP_SCALE, DPHI_SCALE, NUM_OBS, PolicyFootstepResidual, scale_action
 from resloco.residual.learned import OBS_RD_DIM, load_net
 
 
@@ -40,8 +41,6 @@ def _rf_module(policy: PolicyFootstepResidual, dp_scale=DP_SCALE, dphi_scale: fl
 
 def _export(module, example, path: str, inputs, outputs) -> None:
     import torch
-
-    from resloco.experiments.report import atomic_write
 
     axes = {n: {0: "batch"} for n in (*inputs, *outputs)}
     with warnings.catch_warnings():
@@ -91,8 +90,6 @@ def parity(paths: dict[str, str], policy: str | None = None, rd: str | None = No
     """Largest absolute difference between the ONNX graphs and the PyTorch modules on random inputs
     around the networks' own input statistics."""
     import torch
-
-    from resloco.residual.footstep import scale_action
 
     rng = np.random.default_rng(seed)
     out = {}

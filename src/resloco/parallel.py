@@ -41,21 +41,6 @@ def ray_dead_errors() -> tuple:
     return (RayActorError, WorkerCrashedError)
 
 
-_REMOTE_SERVER = None
-
-
-def remote_env_server():
-    """:class:`resloco.learn.workers.EnvServer` as a Ray actor class (one CPU each)."""
-    global _REMOTE_SERVER
-    if _REMOTE_SERVER is None:
-        import ray
-
-        from resloco.learn.workers import EnvServer
-
-        _REMOTE_SERVER = ray.remote(num_cpus=1)(EnvServer)
-    return _REMOTE_SERVER
-
-
 @dataclass(frozen=True)
 class Backend:
     """Runs a module-level function over a list of tasks: in order here (``jobs`` 1), in ``jobs`` spawned

@@ -13,9 +13,9 @@ from typing import Protocol
 import numpy as np
 
 from resloco.control.mpc import ConvexMPC, MPCConfig
-from resloco.control.srbd import cross, rotate, rotate_t
 from resloco.control.state import RobotState
 from resloco.control.swing import swing_reference
+from resloco.geometry import cross, rotate, rotate_t
 from resloco.planning.foothold_map import FootholdMapConfig, select_footholds
 from resloco.planning.footstep import FootstepConfig, plan_footholds, yaw_rotation
 from resloco.planning.gait import GaitConfig, GaitScheduler

@@ -38,6 +38,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 
 from resloco.control.leg_tick import _leg_tick
+from resloco.planning.gait import GAITS
 from resloco.robots import go1
 
 
@@ -144,14 +145,12 @@ def _run(step_fn, clock, worlds, n_ticks, first_bare, done, addr, next_event, si
 
 def unsupported(ctl, state_source: str = "truth") -> str | None:
     """Why the compiled loop cannot run this controller (None: it can)."""
-    from resloco.residual.dynamics import AnalyticResidual
-
     if c_functions() is None:
         return "MuJoCo's shared library was not found next to its Python package"
     if state_source != "truth":
         return f"state source {state_source!r}: only the ground-truth state is compiled"
     rd = ctl.rd
-    if rd is not None and not (type(rd) is AnalyticResidual and rd.source == "commanded"):
+    if rd is not None and not (type(rd).__dict__.get("compiled_leg_loop", False) and rd.source == "commanded"):
         return f"residual dynamics {type(rd).__name__}: only the analytic one with commanded forces is compiled"
     if ctl.cfg.decimation < 2:
         return "no leg ticks between two MPC ticks"
@@ -176,7 +175,6 @@ class FusedLegLoop:
         self.ctl_par = np.array([cfg.dt, cfg.swing_height, cfg.swing_xy_start, cfg.swing_xy_end,
                                  cfg.settle_kp, cfg.settle_kd], dtype=float)
         self.gait_par = np.array([gcfg.t_stance, gcfg.t_swing, gcfg.settle_tilt, gcfg.settle_max], dtype=float)
-        from resloco.planning.gait import GAITS
 
         self.flags = np.array([GAITS[gcfg.name] is None, ctl.rd is not None, cfg.compensate_legs,
                                cfg.stance_bias], dtype=np.bool_)

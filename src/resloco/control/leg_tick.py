@@ -7,6 +7,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from resloco.geometry import GRAVITY
+
 
 @njit(cache=True)
 def _smoothstep(s):
@@ -131,7 +133,7 @@ def _leg_tick(i, qp, qv, qb, geo, ctl_par, gait_par, flags, kp, kd, com_b, inert
         xd[5] = ((0.0 + 0.0 * w0) + (esr / ecp) * w1) + (ecr / ecp) * w2
         xd[6] = fs[0] / mass + 0.0
         xd[7] = fs[1] / mass + 0.0
-        xd[8] = fs[2] / mass + -9.81
+        xd[8] = fs[2] / mass - GRAVITY
         tb = np.empty(3)
         for j in range(3):
             tb[j] = ((0.0 + tq[0] * Rp[0, j]) + tq[1] * Rp[1, j]) + tq[2] * Rp[2, j]

@@ -1,7 +1,6 @@
 """Convex single-rigid-body MPC (Di Carlo et al. 2018) with an additive residual term.
 
 Discrete model (forward Euler, step dt, horizon H) for env n:
-
     x_{k+1} = A x_k + dt·B_k u_k + dt·(g + f̂_res),      A = I + dt·A_c,   A_c² = 0  ⇒  A^m = I + m·dt·A_c
 
 f̂_res ∈ R¹² is held constant over the horizon (paper III.D). Swing-leg forces are eliminated: only the
@@ -24,7 +23,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from resloco.control import qp
-from resloco.control.srbd import GRAVITY_W, euler_rate_map, rotation_from_rpy, skew
+from resloco.control.mpc_kernel import daqp_settings, kernel, scratch_for
+from resloco.geometry import GRAVITY, GRAVITY_W, euler_rate_map, rotation_from_rpy, skew
 
 
 @dataclass(frozen=True)
@@ -136,7 +136,7 @@ class ConvexMPC:
         # 2 Σ_t S_t ⊗ P_t = (S2 @ P.reshape(16, 144)) laid out as (j, j', 12, 12)
         self.S2 = np.ascontiguousarray(2.0 * self.S.reshape(16, H * H).T)
         self.last_u = np.zeros((num_envs, 4, 3))
-        self.last_u[..., 2] = mass * 9.81 / 4
+        self.last_u[..., 2] = mass * GRAVITY / 4
         # multipliers of the last solution on the full (stage, leg, [3 bounds, 4 pyramid rows]) grid
         self._lam = np.zeros((num_envs, H * 4, 7))
         self._cons_cache: dict = {}
@@ -160,7 +160,7 @@ class ConvexMPC:
         self._lam[idx] = 0.0
         for i in idx:
             self.last_u[i] = 0.0
-            self.last_u[i, :, 2] = self.mass * 9.81 / 4
+            self.last_u[i, :, 2] = self.mass * GRAVITY / 4
 
     def _pattern(self, key: bytes, contact: np.ndarray):
         """Everything that depends only on the contact pattern (H, 4), cached: index sets of the stance
@@ -183,7 +183,7 @@ class ConvexMPC:
         # regularise towards the gravity-compensating share, m·g / (#stance legs), not towards 0
         counts = contact.sum(axis=1)[js]
         u_nom = np.zeros((nf, 3))
-        u_nom[:, 2] = self.mass * 9.81 / counts
+        u_nom[:, 2] = self.mass * GRAVITY / counts
         f_nom = -2.0 * self.cfg.w_u * u_nom.ravel()
         # multiplier slots (stage·4 + leg) of the stance triples, and where each reads its warm start:
         # stage j now is stage j + 1 of the previous call; the new last stage repeats the old last one
@@ -205,7 +205,6 @@ class ConvexMPC:
 
     def _solve_compiled(self, P, f_full, contact, t0: float) -> np.ndarray:
         """The per-world QPs of :meth:`solve` assembled and solved in one compiled call (``cfg.compiled``)."""
-        from resloco.control.mpc_kernel import daqp_settings, kernel, scratch_for
 
         cfg, N = self.cfg, P.shape[0]
         pats = [self._pattern(contact[n].tobytes(), contact[n]) for n in range(N)]

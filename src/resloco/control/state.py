@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from resloco.control.srbd import matrix_from_quat, rpy_from_matrix
+from resloco.geometry import matrix_from_quat, rpy_from_matrix
 
 
 @dataclass

@@ -26,6 +26,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from resloco.geometry import GRAVITY
 from resloco.robots import go1
 
 _CALF_DROP = np.array([0.0, 0.0, -go1.THIGH_LENGTH])  # calf joint in the thigh frame
@@ -260,7 +261,7 @@ class MomentumContactDetector:
         n, dt = self.num_envs, self.dt
         ql, qdl = (np.ascontiguousarray(x.reshape(n, 4, 3).transpose(1, 2, 0)) for x in (q, qd))
         if acc_b is None:
-            g_b = -9.81 * R_wb[:, 2, :]  # R^T (0, 0, -9.81)
+            g_b = -GRAVITY * R_wb[:, 2, :]  # R^T (0, 0, -g)
         else:
             g_b = -np.asarray(acc_b)
         mom, ctqd, grav, cof, det, s0, c0 = self.dyn.terms(ql, qdl, g_b)

@@ -30,9 +30,9 @@ from functools import lru_cache
 
 import numpy as np
 
+from resloco.geometry import GRAVITY_W
 from resloco.robots import go1
 
-GRAVITY_W = np.array([0.0, 0.0, -9.81])
 _DIAG = np.arange(6)
 _AXIS_GROUP = np.array([0, 0, 1])  # x, y share covariance group 0; z is group 1 (with height measurements)
 _R1, _R2 = np.array([1, 2, 0]), np.array([2, 0, 1])  # a x b = a[R1] b[R2] - a[R2] b[R1]

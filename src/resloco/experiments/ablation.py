@@ -20,9 +20,11 @@ from dataclasses import replace
 
 import numpy as np
 
+from resloco.controllers import CONTROLLERS, DEFAULT_POLICY
 from resloco.experiments.episode import EpisodeConfig
 from resloco.experiments.evaluate import EVAL_CMD_RAMP, paired_against, run_variants, variant_stats
-from resloco.experiments.report import write_json, write_report
+from resloco.files import write_json, write_report
+from resloco.robots import go1
 from resloco.sim.randomize import RandomizationRanges, sample_batch
 from resloco.sim.terrain import TerrainConfig
 from resloco.sim.world import WorldConfig
@@ -52,8 +54,6 @@ ABLATION_SEED, WEIGHTS_SEED = 3000, 4000
 def trunk_mass() -> float:
     """The Go1 trunk's nominal mass in the model (kg): the M of the paper's M_p = k·M."""
     import mujoco
-
-    from resloco.robots import go1
 
     m = mujoco.MjModel.from_xml_path(go1.mjcf_path())
     return float(m.body_mass[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "trunk")])
@@ -116,7 +116,6 @@ def ablation_experiment(out: str = "runs/ablation", controllers=None, episodes: 
                         verbose: bool = True, ray: str | None = None) -> dict:
     """Table III: every controller at every payload cell; cells "RMS over successful episodes (success;
     strict)", the paper's beside, and paired comparisons against res-all where it is among them."""
-    from resloco.controllers import CONTROLLERS, DEFAULT_POLICY
 
     if controllers is None:
         controllers = [c for c in CONTROLLERS if c != "res-all" or policy or os.path.exists(DEFAULT_POLICY)]

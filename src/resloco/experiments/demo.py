@@ -8,9 +8,15 @@ stepped (5 cm blocks) ground, simulated as one batch, with plots per terrain and
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 
+import numpy as np
+
+from resloco.controllers import DEFAULT_POLICY
 from resloco.experiments.episode import EpisodeConfig, run_episodes
 from resloco.experiments.report import write_run
+from resloco.experiments.robustness import RobustnessScenario, robustness_experiment
+from resloco.experiments.video import render_side_by_side
 from resloco.sim.terrain import TerrainConfig
 from resloco.sim.world import WorldConfig
 
@@ -19,19 +25,12 @@ COURSES = (("flat", 0.0), ("rough", 0.05), ("stepped", 0.05))
 
 def demo(out: str = "runs/demo", video: bool = True, policy: str | None = None, quick: bool = False) -> dict:
     """The three controllers on the robustness scenario (``quick``: only up to the first push)."""
-    import numpy as np
-
-    from resloco.controllers import DEFAULT_POLICY
-    from resloco.experiments.robustness import RobustnessScenario, robustness_experiment
-
     names = ("vanilla-mpc", "res-dyn", "res-all")
     if not os.path.exists(policy or DEFAULT_POLICY):
         print(f"no π_RF checkpoint at {policy or DEFAULT_POLICY}: res-all is left out (train one with `resloco train`)")
         names = names[:2]
     sc = RobustnessScenario()
     if quick:
-        from dataclasses import replace
-
         sc = replace(sc, duration=sc.t_pushes[0] + 0.5)
     print(f"simulating {', '.join(names)} on the robustness scenario ({sc.duration:g} s each) ...")
     rows = robustness_experiment(out, controllers=names, scenario=sc, policy=policy)
@@ -39,14 +38,13 @@ def demo(out: str = "runs/demo", video: bool = True, policy: str | None = None, 
         s = r["summary"]
         print(f"{name:<12} " + ("survived" if s["success"] else f"fell at {s['fall_time']:.2f} s"))
     if video:
-        from resloco.experiments.video import render_side_by_side
-
         runs = {}
         for name in names:
             tr = np.load(os.path.join(out, f"trace_{name}.npz"))
             runs[name] = (tr["qpos"], tr["t"])
-        path = render_side_by_side(sc.world(), runs, os.path.join(out, "side_by_side.mp4"), t_end=sc.duration)
-        print(f"video (left to right: {', '.join(names)}): {path}")
+        path = render_side_by_side(sc.world(), runs, os.path.join(out, "side_by_side.mp4"), t_end=sc.duration,
+                                   still_at=sc.t_pushes[0] + 0.1)
+        print(f"video (left to right: {', '.join(names)}): {path}, a still at the first push: {out}/still.png")
     print(f"table {out}/table2.md, figures {out}/fig3.png {out}/fig4.png")
     return rows
 

@@ -23,11 +23,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from resloco.control.controller import ControllerConfig
-from resloco.control.srbd import matrix_from_quat, rpy_from_matrix
 from resloco.control.state import RobotState
 from resloco.controllers import check_controller, make_controller
+from resloco.estimation.contact import MomentumContactDetector
+from resloco.estimation.kalman import LinearKF
+from resloco.geometry import matrix_from_quat, rpy_from_matrix
 from resloco.planning.footstep import yaw_rotation
 from resloco.residual.footstep import scale_action
+from resloco.residual.learned import AccelerometerFilter
 from resloco.robots import go1
 from resloco.sim.batch import BatchSim
 from resloco.sim.world import WorldConfig
@@ -68,15 +71,10 @@ class Estimator:
         self.sim, self.gait = sim, gait
         self.acc = None
         if accelerometer:
-            from resloco.residual.learned import AccelerometerFilter
-
             self.acc = AccelerometerFilter(sim.num_envs, sim.dt)
         self.kf = self.detector = None
         self.contact = np.ones((sim.num_envs, 4), dtype=bool)
         if kind == "kf":
-            from resloco.estimation.contact import MomentumContactDetector
-            from resloco.estimation.kalman import LinearKF
-
             self.kf = LinearKF(sim.num_envs, dt=sim.dt)
             self.detector = MomentumContactDetector(sim.num_envs, dt=sim.dt)
 

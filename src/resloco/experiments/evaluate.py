@@ -11,19 +11,27 @@ import os
 
 import numpy as np
 
-from resloco.experiments.episode import EpisodeConfig, run_episodes
-from resloco.experiments.report import write_json, write_report
-from resloco.sim.randomize import RandomizationRanges, sample_batch
+from resloco.controllers import check_controller, check_rd
+from resloco.experiments.episode import EpisodeConfig, check_estimator, run_episodes
+from resloco.files import write_json, write_report
+from resloco.parallel import Backend
+from resloco.planning.gait import GaitConfig
+from resloco.sim.randomize import (
+    DISTURBANCES,
+    PAYLOAD_SEED_OFFSET,
+    PUSH_SEED_OFFSET,
+    Disturbances,
+    RandomizationRanges,
+    draw_payload_pos,
+    draw_pushes,
+    episode_rng,
+    first_push_time,
+    sample_batch,
+)
 from resloco.sim.world import WorldConfig
 
 EVAL_CMD_RAMP = 1.0
 """Seconds over which each episode's command ramps in: the training env's ``EnvConfig.cmd_ramp``."""
-
-
-DISTURBANCES = ("none", "train")
-"""``none``: Table I only, the payload at the trunk centre, no pushes (the held-out set). ``train``: also the
-training env's additions at full level, drawn per episode: 0-3 pushes of up to 80 N and the payload
-anywhere in ±0.25 m x ±0.10 m (``EnvConfig.max_pushes``, ``payload_pos_range``)."""
 
 
 def eval_set(seed: int = 1000, n: int = 200, duration: float = 10.0,
@@ -33,20 +41,15 @@ def eval_set(seed: int = 1000, n: int = 200, duration: float = 10.0,
         raise ValueError(f"cmd_ramp {cmd_ramp} must be >= 0 (seconds)")
     if disturbances not in DISTURBANCES:
         raise ValueError(f"disturbances {disturbances!r} is not known; allowed: {', '.join(DISTURBANCES)}")
-    if disturbances == "train":  # the training env's own draws (its generators, offsets and ranges)
-        from dataclasses import replace
-
-        from resloco.learn.env import PAYLOAD_SEED_OFFSET, PUSH_SEED_OFFSET, EnvConfig
-        from resloco.sim.randomize import draw_payload_pos, draw_pushes, episode_rng
-
-        c = replace(EnvConfig(), cmd_ramp=cmd_ramp)
+    d = Disturbances()  # disturbances == "train": the training env's own draws (generators, offsets, ranges)
+    t_push = first_push_time(GaitConfig().settle_time, cmd_ramp)
     eps = []
     for i, p in enumerate(sample_batch(seed, n, ranges)):
         pushes, payload_pos = (), (0.0, 0.0, 0.05)
         if disturbances == "train":
-            pushes = draw_pushes(episode_rng(seed + PUSH_SEED_OFFSET, i), c.first_push_time(), duration,
-                                 c.max_pushes, c.push_force, c.push_duration)
-            payload_pos = draw_payload_pos(episode_rng(seed + PAYLOAD_SEED_OFFSET, i), *c.payload_pos_range)
+            pushes = draw_pushes(episode_rng(seed + PUSH_SEED_OFFSET, i), t_push, duration, d.max_pushes,
+                                 d.push_force, d.push_duration)
+            payload_pos = draw_payload_pos(episode_rng(seed + PAYLOAD_SEED_OFFSET, i), *d.payload_pos_range)
         world = WorldConfig(terrain=p.terrain, friction=float(p.friction), payload_mass=float(p.payload_mass),
                             payload_pos=payload_pos, com_offset=tuple(float(v) for v in p.com_offset),
                             pushes=pushes)
@@ -58,8 +61,6 @@ def eval_set(seed: int = 1000, n: int = 200, duration: float = 10.0,
 
 def parse_variant(spec: str) -> tuple[str, str, str]:
     """"controller[:rd[:estimator]]" -> (controller, rd, estimator), e.g. "res-all:learned:kf"."""
-    from resloco.controllers import check_controller, check_rd
-    from resloco.experiments.episode import check_estimator
 
     parts = spec.split(":")
     if len(parts) > 3:
@@ -185,7 +186,6 @@ def run_variants(controllers, eps: list[EpisodeConfig], policy: str | None = Non
     into batches of ``batch``; ``jobs`` > 1 runs the (variant, batch) pieces in that many processes, ``ray``
     as Ray tasks (:class:`resloco.parallel.Backend`). The pieces are the same either way, so the results
     do not depend on ``jobs`` or ``ray``."""
-    from resloco.parallel import Backend
 
     backend = Backend(jobs=jobs, ray=ray)
     variants = [parse_variant(c) for c in controllers]

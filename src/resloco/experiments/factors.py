@@ -15,7 +15,7 @@ import numpy as np
 
 from resloco.experiments.episode import EpisodeConfig, run_episodes
 from resloco.experiments.evaluate import eval_set
-from resloco.experiments.report import write_json
+from resloco.files import write_json
 from resloco.sim.terrain import TerrainConfig
 
 FACTORS = {

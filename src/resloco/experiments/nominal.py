@@ -17,8 +17,10 @@ import os
 
 import numpy as np
 
+from resloco.control.controller import ControllerConfig
 from resloco.experiments.episode import EpisodeConfig, run_episodes
-from resloco.experiments.report import write_json
+from resloco.experiments.robustness import RobustnessScenario, planar_drift
+from resloco.files import write_json
 from resloco.sim.terrain import TerrainConfig
 from resloco.sim.world import WorldConfig
 
@@ -65,9 +67,6 @@ def _sweep(cmds, duration, ctrl_cfg=None):
 
 def nominal_experiment(out: str = "runs/nominal", duration: float = 10.0, seeds: int = 20) -> dict:
     from dataclasses import replace
-
-    from resloco.control.controller import ControllerConfig
-    from resloco.experiments.robustness import RobustnessScenario, planar_drift
 
     os.makedirs(out, exist_ok=True)
     report: dict = {"commands": _sweep(COMMANDS, duration), "combined": _sweep(COMBINED, duration)}

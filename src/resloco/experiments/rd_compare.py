@@ -7,8 +7,8 @@ import os
 import numpy as np
 
 from resloco.experiments.episode import EpisodeConfig, run_episodes
-from resloco.experiments.report import write_json
 from resloco.experiments.robustness import RobustnessScenario
+from resloco.files import write_json
 
 AGAINST = ("learned", "window")
 

@@ -14,8 +14,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from resloco.controllers import DEFAULT_POLICY
 from resloco.experiments.episode import EpisodeConfig, run_episodes
-from resloco.experiments.report import write_json
+from resloco.experiments.evaluate import parse_variant
+from resloco.files import write_json
+from resloco.robots import go1
 from resloco.sim.world import Push, WorldConfig
 
 PAPER_TABLE_II = {"vanilla-mpc": ("0.0216", "failed", "failed"), "res-dyn": ("0.0118", "0.0538", "failed"),
@@ -80,7 +83,6 @@ def phase_table(tr: dict, summary: dict, sc: RobustnessScenario) -> dict[str, st
 
 def default_controllers() -> tuple[str, ...]:
     """vanilla-mpc and res-dyn, plus res-all when the shipped π_RF checkpoint is present."""
-    from resloco.controllers import DEFAULT_POLICY
 
     return ("vanilla-mpc", "res-dyn") + (("res-all",) if os.path.exists(DEFAULT_POLICY) else ())
 
@@ -144,8 +146,6 @@ def plot_fig4(traces: dict, sc: RobustnessScenario, path: str, window: tuple[flo
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from resloco.robots import go1
 
     names = [n for n in traces if n != "vanilla-mpc"] or list(traces)
     t0 = sc.t_pushes[0]
@@ -282,8 +282,6 @@ def _rms(tr, key, i, a, b):
 
 
 def _height_err(tr, a, b):
-    from resloco.robots import go1
-
     sel = (tr["t"] >= a) & (tr["t"] < b)
     return float(np.mean(tr["p"][sel, 2]) - go1.NOMINAL_HEIGHT) if sel.any() else None
 
@@ -302,7 +300,6 @@ def _f(v, nd=3):
 
 def variants_of(controllers) -> list:
     """(controller, rd, estimator) of each "controller[:rd[:estimator]]" name."""
-    from resloco.experiments.evaluate import parse_variant
 
     return [parse_variant(c) for c in controllers]
 

@@ -15,19 +15,20 @@ import os
 import time
 from dataclasses import replace
 
+from resloco.controllers import CONTROLLERS
+from resloco.experiments.episode import EpisodeConfig, run_episodes
 from resloco.experiments.evaluate import EVAL_CMD_RAMP
-from resloco.experiments.report import write_json
+from resloco.files import write_json
+from resloco.parallel import Backend
 from resloco.sim.randomize import RandomizationRanges, sample_batch
 from resloco.sim.terrain import TERRAIN_KINDS
+from resloco.sim.world import WorldConfig
 
 SOAK_SEED = 5000
 
 
 def soak_set(n: int, seed: int = SOAK_SEED, duration: float = 3.0) -> list[tuple[str, str, object]]:
     """(controller, estimator, EpisodeConfig) of each soak episode."""
-    from resloco.controllers import CONTROLLERS
-    from resloco.experiments.episode import EpisodeConfig
-    from resloco.sim.world import WorldConfig
 
     kinds = tuple(TERRAIN_KINDS)
     ranges = replace(RandomizationRanges(), terrain_kinds=kinds, terrain_probs=(1.0,) * len(kinds))
@@ -45,7 +46,6 @@ def soak_set(n: int, seed: int = SOAK_SEED, duration: float = 3.0) -> list[tuple
 def _soak_batch(task) -> list[dict]:
     """One (controller, estimator) batch; an exception is recorded, not raised."""
     (ctl, est), idx, eps = task
-    from resloco.experiments.episode import run_episodes
 
     t0 = time.perf_counter()
     try:
@@ -65,8 +65,6 @@ def _soak_batch(task) -> list[dict]:
 
 def soak(out: str = "runs/soak", episodes: int = 1000, seed: int = SOAK_SEED, duration: float = 3.0,
          batch: int = 25, jobs: int = 2, ray: str | None = None, verbose: bool = True) -> dict:
-    from resloco.parallel import Backend
-
     items = soak_set(episodes, seed, duration)
     groups: dict = {}
     for i, (ctl, est, ep) in enumerate(items):

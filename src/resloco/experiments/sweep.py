@@ -8,7 +8,7 @@ import os
 import numpy as np
 
 from resloco.experiments.episode import EpisodeConfig, run_episodes
-from resloco.experiments.report import write_json
+from resloco.files import write_json
 from resloco.sim.world import Push, WorldConfig
 
 PAYLOAD_POSITIONS = {"front": (0.25, 0.0, 0.05), "centre": (0.0, 0.0, 0.05), "rear": (-0.25, 0.0, 0.05),

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from resloco.learn.env import EnvConfig
+from resloco.sim.randomize import DISTURBANCES
 
 
 @dataclass(frozen=True)
@@ -141,8 +142,6 @@ class TrainConfig:
     """``resloco eval --disturbances``: none (Table I only) or train (also pushes and payload positions)."""
 
     def __post_init__(self):
-        from resloco.experiments.evaluate import DISTURBANCES
-
         for name, ok, allowed in (("val_every", self.val_every >= 0, ">= 0"),
                                   ("val_episodes", self.val_episodes >= 1, ">= 1"),
                                   ("val_duration", self.val_duration > 0, "> 0")):

@@ -8,7 +8,7 @@ import os
 
 import numpy as np
 
-from resloco.experiments.report import atomic_write, write_csv_rows
+from resloco.files import atomic_write, write_csv_rows
 
 
 def write_curve(path: str, rows: list[dict]) -> None:

@@ -14,7 +14,7 @@ import os
 
 import numpy as np
 
-from resloco.experiments.report import atomic_write
+from resloco.files import atomic_write
 from resloco.residual.learned import OBS_RD_DIM  # re-exported: the dataset's o_RD width
 
 

@@ -44,7 +44,17 @@ from resloco.controllers import make_controller
 from resloco.planning.footstep import yaw_rotation
 from resloco.residual.learned import AccelerometerFilter, build_frame
 from resloco.sim.batch import BatchSim
-from resloco.sim.randomize import RandomizationRanges, draw_payload_pos, draw_pushes, episode_rng, sample_episode
+from resloco.sim.randomize import (
+    PAYLOAD_SEED_OFFSET,
+    PUSH_SEED_OFFSET,
+    Disturbances,
+    RandomizationRanges,
+    draw_payload_pos,
+    draw_pushes,
+    episode_rng,
+    first_push_time,
+    sample_episode,
+)
 from resloco.sim.world import World, WorldConfig
 
 try:
@@ -52,6 +62,8 @@ try:
 except ImportError:  # pragma: no cover - the package is a declared dependency
     VecEnv = object  # type: ignore
 
+from resloco.control.fused import FusedLegLoop, unsupported
+from resloco.learn.dataset import DatasetWriter
 from resloco.residual.footstep import (
     DP_SCALE,
     DPHI_SCALE,
@@ -98,14 +110,14 @@ class EnvConfig:
     """Half-extent of each world's terrain (m); leaving it ends the episode as a time-out."""
     rebuild_every: int = 5
     """Rebuild a world with a fresh terrain every this many of its resets (terrain is compiled in)."""
-    max_pushes: int = 3
+    max_pushes: int = Disturbances.max_pushes
     """Random pushes per episode, 0 to this many (an addition to Table I: the robustness experiments push
     the robot, and the residual-dynamics dataset should contain pushes)."""
-    push_force: float = 80.0
+    push_force: float = Disturbances.push_force
     """Largest push (N, horizontal, random direction) at curriculum level 1; scaled by the level."""
-    push_duration: tuple[float, float] = (0.1, 0.3)
+    push_duration: tuple[float, float] = Disturbances.push_duration
     """Range of a push's duration (s)."""
-    payload_pos_range: tuple[float, float] = (0.25, 0.10)
+    payload_pos_range: tuple[float, float] = Disturbances.payload_pos_range
     """Half-ranges (m) of the payload's x, y position in the trunk frame (z = 0.05), uniform, scaled by the
     curriculum level; an addition to Table I, whose payload sits at the trunk centre: the robustness
     scenario puts 6 kg on the head (x = 0.25), and π_RD cannot learn a pitch residual it never saw.
@@ -128,15 +140,12 @@ class EnvConfig:
 
     def first_push_time(self) -> float:
         """Earliest start of a random push (s): half a second after settling and the command ramp."""
-        return self.controller.gait.settle_time + self.cmd_ramp + 0.5
+        return first_push_time(self.controller.gait.settle_time, self.cmd_ramp)
 
 
 NUM_PRIVILEGED = 52
 """Size of the critic's privileged observation (:meth:`ResidualFootstepEnv._privileged`)."""
 
-PUSH_SEED_OFFSET, PAYLOAD_SEED_OFFSET = 104_729, 224_737
-"""Added to the seed of the pushes' and the payload positions' own generators (``episode_rng``), kept apart
-from the Table I draws; ``resloco eval --disturbances train`` draws with the same offsets."""
 
 
 def obs_dict(obs) -> TensorDict:
@@ -172,15 +181,11 @@ class ResidualFootstepEnv(VecEnv):
         self._w = w / w.mean()
         self.dataset = None
         if cfg.dataset_dir is not None:
-            from resloco.learn.dataset import DatasetWriter
-
             self.dataset = DatasetWriter(cfg.dataset_dir, cfg.writer_id, cfg.dataset_chunk, cfg.dataset_max_samples)
         self._f_prev = np.zeros((N, 12))
         self._acc = AccelerometerFilter(N, self.sim.dt) if self.dataset is not None else None
         self._fused = None
         if cfg.fused_leg_loop:
-            from resloco.control.fused import FusedLegLoop, unsupported
-
             why = unsupported(self.ctl)
             if why is None:
                 self._fused = FusedLegLoop(self.ctl, self.sim, self._acc)

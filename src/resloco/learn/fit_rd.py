@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from resloco.checkpoints import load_checkpoint, stamp
-from resloco.experiments.report import atomic_write, git_revision, write_csv_rows, write_json
+from resloco.files import atomic_write, git_revision, write_csv_rows, write_json
 from resloco.learn.dataset import dataset_size, load_dataset
 from resloco.residual.learned import F_DIM, F_SLOT, OBS_RD_DIM, make_net
 

@@ -15,11 +15,12 @@ import numpy as np
 import torch
 
 from resloco.checkpoints import load_checkpoint, stamp
-from resloco.experiments.report import atomic_write, git_revision, write_json
+from resloco.experiments.evaluate import evaluate
+from resloco.files import atomic_write, git_revision, write_json
 from resloco.learn.config import ROLLOUTS, CurriculumConfig, PPOConfig, TrainConfig  # noqa: F401 - re-exported
 from resloco.learn.curves import load_config, plot_curve, read_curve, write_curve
 from resloco.learn.env import ResidualFootstepEnv, obs_dict
-from resloco.learn.workers import cpu_since
+from resloco.learn.workers import ParallelEnv, collect, cpu_since
 
 
 class _EpisodeStats:
@@ -75,8 +76,6 @@ class _StatsEnv:
         if hasattr(self.env, "rollout"):
             out = self.env.rollout(actor, critic, num_steps)
         else:
-            from resloco.learn.workers import collect
-
             out = collect(self.env, actor, critic, num_steps)
         for t in range(num_steps):
             self.stats.update(out["rewards"][t], out["dones"][t], out["time_outs"][t])
@@ -85,8 +84,6 @@ class _StatsEnv:
 
 def make_env(cfg: TrainConfig):
     if cfg.workers > 1 or cfg.ray is not None:
-        from resloco.learn.workers import ParallelEnv
-
         return ParallelEnv(cfg.env, workers=cfg.workers, ray=cfg.ray)
     return ResidualFootstepEnv(cfg.env)
 
@@ -356,7 +353,6 @@ def _update_stats(alg, batch) -> dict:
 
 def _validate(runner, cfg: TrainConfig, out: str, it: int) -> dict:
     """The current policy as res-all on the validation set (deterministic: the actor's mean)."""
-    from resloco.experiments.evaluate import evaluate
 
     path = os.path.join(out, "val_policy.pt")
     _save(runner, path, it)

@@ -24,6 +24,7 @@ import torch
 from tensordict import TensorDict
 
 from resloco.learn.env import NUM_ACTIONS, EnvConfig, ResidualFootstepEnv, obs_dict
+from resloco.parallel import init_ray, ray_dead_errors
 
 try:
     from rsl_rl.env import VecEnv
@@ -190,8 +191,6 @@ class ParallelEnv(VecEnv):
         self._ray = ray
         self._dead: tuple = _PIPE_DEAD
         if ray is not None:
-            from resloco.parallel import init_ray, ray_dead_errors
-
             init_ray(ray)
             self._dead = ray_dead_errors()
         else:
@@ -207,9 +206,7 @@ class ParallelEnv(VecEnv):
         if attempt:
             cfg = replace(cfg, seed=cfg.seed + 1_000_003 * attempt, level=self.level)
         if self._ray is not None:
-            from resloco.parallel import remote_env_server
-
-            self.handles[k] = remote_env_server().remote(cfg)
+            self.handles[k] = _remote_env_server().remote(cfg)
             return
         parent, child = self._ctx.Pipe()
         p = self._ctx.Process(target=_worker, args=(child, cfg), daemon=True)
@@ -366,3 +363,16 @@ class ParallelEnv(VecEnv):
             return
         for p in self.procs:
             p.join(timeout=5)
+
+
+_REMOTE_SERVER = None
+
+
+def _remote_env_server():
+    """:class:`EnvServer` as a Ray actor class (one CPU each)."""
+    global _REMOTE_SERVER
+    if _REMOTE_SERVER is None:
+        import ray
+
+        _REMOTE_SERVER = ray.remote(num_cpus=1)(EnvServer)
+    return _REMOTE_SERVER

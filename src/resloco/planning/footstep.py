@@ -1,7 +1,6 @@
 """Heuristic footstep planner (neutral point + capture-point feedback, Pratt 2006; Di Carlo et al. 2018).
 
 Touchdown position of a swing leg, world frame (``_w``), for a leg touching down in ``t_left`` s:
-
     p_td = p_base + v_des·t_left + R_z(ψ + ω_z*·T_st/2) · p_hip,h
            + v·τ + k_cp·(v − v_des) + (z/2g)·(v × ω_des) + δp_res
 
@@ -18,9 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from resloco.geometry import GRAVITY
 from resloco.robots import go1
-
-GRAVITY = 9.81
 
 
 @dataclass(frozen=True)

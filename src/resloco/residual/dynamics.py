@@ -6,7 +6,6 @@ At every 1 kHz step the discrepancy between the measured state change and the no
 
 and a first-order IIR low-pass keeps its slowly varying part (payloads, pushes held for a while, model
 errors), rejecting impacts and leg-swing reactions:
-
     f̂_k = a f̂_{k−1} + (1 − a) f_res,k−1,      a = exp(−2π F_c / F_s),  F_c = 10 Hz, F_s = 1 kHz.
 
 The MPC takes the latest f̂ as its constant residual term over the horizon.
@@ -64,6 +63,10 @@ class LowPass:
 
 class AnalyticResidual:
     """The analytic, filtered residual; implements the controller's ``ResidualDynamics`` protocol."""
+
+    compiled_leg_loop = True
+    """The compiled leg loop (:mod:`resloco.control.fused`) carries this residual's per-world form (with
+    commanded forces), held equal to it by ``tests/test_fused.py``; subclasses do not inherit it."""
 
     def __init__(self, num_envs: int, mass: float, inertia_b: np.ndarray, dt: float = 0.001,
                  fc: float = 10.0, source: str = "commanded", clip: float = 200.0,

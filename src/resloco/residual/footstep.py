@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from resloco.checkpoints import load_checkpoint, stamp
 from resloco.planning.footstep import yaw_rotation
 
 NUM_OBS = 113
@@ -57,8 +58,6 @@ class PolicyFootstepResidual:
 
     def __init__(self, checkpoint: str, num_envs: int, hidden_dims=(256, 128)):
         import torch
-
-        from resloco.checkpoints import load_checkpoint
 
         sd = load_checkpoint(checkpoint, "policy checkpoint", ("actor_state_dict",),
                              "train one with `resloco train`", kind="pi_rf")["actor_state_dict"]
@@ -116,7 +115,6 @@ def write_constant_policy(path: str, phase_action: float = 0.0, foothold_action=
     last = f"mlp.{2 * (len(dims) - 2)}.bias"
     sd[last][:12] = torch.tensor(list(foothold_action) * 4, dtype=torch.float32)
     sd[last][12:16] = phase_action
-    from resloco.checkpoints import stamp
 
     torch.save({"actor_state_dict": sd, "infos": {"resloco": stamp("pi_rf")}}, path)
     return path

@@ -20,6 +20,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from resloco.checkpoints import load_checkpoint
+from resloco.residual.dynamics import LowPass
+
 OBS_RD_DIM = 57
 F_DIM = 12
 F_SLOT = slice(OBS_RD_DIM - F_DIM, OBS_RD_DIM)
@@ -37,8 +40,6 @@ class AccelerometerFilter:
     collection and the deployment filter identically."""
 
     def __init__(self, num_envs: int, dt: float = 0.001):
-        from resloco.residual.dynamics import LowPass
-
         self.lp = LowPass(num_envs, 3, fc=ACC_CUTOFF, fs=1.0 / dt)
 
     @property
@@ -95,7 +96,6 @@ def make_net(history: int, hidden_dims=(256, 128)):
 
 def load_net(path: str):
     """(net, meta) from a ``resloco fit-rd`` checkpoint."""
-    from resloco.checkpoints import load_checkpoint
 
     ck = load_checkpoint(path, "residual-dynamics checkpoint", ("state_dict", "history", "hidden_dims"),
                          "train one with `resloco fit-rd`", kind="pi_rd")

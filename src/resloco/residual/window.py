@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from resloco.geometry import GRAVITY
 from resloco.residual.dynamics import AnalyticResidual
 
 NUM_FEATURES = 12
@@ -62,7 +63,7 @@ def features(x: np.ndarray, u_w: np.ndarray, mass: float) -> np.ndarray:
 
     f = u_w.sum(axis=1)
     return np.concatenate([np.ones((x.shape[0], 1)), x[:, 3:5] / 0.1, h(x[:, 6:9]) / 0.5, x[:, 9:12],
-                           h(f) / (mass * 9.81)], axis=1)
+                           h(f) / (mass * GRAVITY)], axis=1)
 
 
 def ridge_fit(phi: np.ndarray, y: np.ndarray, count: np.ndarray, ridge: float) -> np.ndarray:

@@ -11,6 +11,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from resloco.sim.terrain import MAX_HEIGHT, TERRAIN_KINDS, TerrainConfig
+from resloco.sim.world import Push
 
 Range = tuple[float, float]
 
@@ -184,7 +185,6 @@ def draw_pushes(rng: np.random.Generator, t0: float, t1: float, max_pushes: int,
     """0 to ``max_pushes`` horizontal pushes (``Push``) in random directions, each of a force uniform in
     [0, max_force] N, starting uniformly in [t0, t1] s, lasting uniformly within ``duration`` s: the
     training env's pushes (``EnvConfig.max_pushes``), also drawn by ``resloco eval --disturbances train``."""
-    from resloco.sim.world import Push
 
     if max_pushes <= 0 or max_force <= 0:
         return ()
@@ -202,6 +202,33 @@ def draw_payload_pos(rng: np.random.Generator, hx: float, hy: float) -> tuple[fl
     if hx <= 0 and hy <= 0:
         return (0.0, 0.0, 0.05)
     return (float(rng.uniform(-hx, hx)), float(rng.uniform(-hy, hy)), 0.05)
+
+
+PUSH_SEED_OFFSET, PAYLOAD_SEED_OFFSET = 104_729, 224_737
+"""Added to the seed of the pushes' and the payload positions' own generators (:func:`episode_rng`), kept
+apart from the Table I draws, in training and in ``resloco eval --disturbances train`` alike."""
+DISTURBANCES = ("none", "train")
+"""Evaluation sets: ``none``, Table I only, the payload at the trunk centre, no pushes (the held-out set);
+``train``, also the training env's additions at full level, drawn per episode (:class:`Disturbances`)."""
+
+
+@dataclass(frozen=True)
+class Disturbances:
+    """The training env's additions to Table I (defaults of the matching ``EnvConfig`` fields)."""
+
+    max_pushes: int = 3
+    """Random pushes per episode, 0 to this many."""
+    push_force: float = 80.0
+    """Largest push (N, horizontal, random direction) at curriculum level 1."""
+    push_duration: tuple[float, float] = (0.1, 0.3)
+    """Range of a push's duration (s)."""
+    payload_pos_range: tuple[float, float] = (0.25, 0.10)
+    """Half-ranges (m) of the payload's x, y position in the trunk frame (z = 0.05), uniform."""
+
+
+def first_push_time(settle_time: float, cmd_ramp: float) -> float:
+    """Earliest start of a random push (s): half a second after settling and the command ramp."""
+    return settle_time + cmd_ramp + 0.5
 
 
 def sample_batch(seed: int, n: int, ranges: RandomizationRanges | None = None) -> list[EpisodeParams]:

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from resloco.geometry import rotation_from_rpy
 from resloco.robots import go1
 from resloco.sim.terrain import TerrainConfig
 
@@ -123,7 +124,23 @@ def build_model(cfg: WorldConfig, visual: bool = True) -> mujoco.MjModel:
     payload.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.04, 0.04, 0.03], contype=0, conaffinity=0,
                      density=0, rgba=[0.9, 0.5, 0.1, 1.0 if cfg.payload_mass > 0 else 0.0], group=1)
     cfg.terrain.add_to(spec, cfg.friction)
+    if visual:
+        _dress_for_rendering(spec)
     return spec.compile()
+
+
+def _dress_for_rendering(spec: mujoco.MjSpec) -> None:
+    """A checkered floor and a sky for the renderer (no effect on the dynamics)."""
+    spec.add_texture(name="floor_tex", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+                     rgb1=[0.62, 0.64, 0.66], rgb2=[0.48, 0.5, 0.53], mark=mujoco.mjtMark.mjMARK_EDGE,
+                     markrgb=[0.5, 0.55, 0.6], width=512, height=512)
+    mat = spec.add_material(name="floor", texrepeat=[8.0, 8.0], reflectance=0.05)
+    mat.textures[int(mujoco.mjtTextureRole.mjTEXROLE_RGB)] = "floor_tex"
+    spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX, builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+                     rgb1=[0.55, 0.7, 0.85], rgb2=[0.1, 0.12, 0.16], width=256, height=256)
+    ground = spec.geom("ground")
+    ground.material = "floor"
+    ground.rgba = [1.0, 1.0, 1.0, 1.0]
 
 
 class World:
@@ -184,8 +201,6 @@ class World:
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         self.set_payload(False)
-        from resloco.control.srbd import rotation_from_rpy
-
         R = rotation_from_rpy(np.asarray(rpy, dtype=float)[None])[0]
         quat = np.zeros(4)
         mujoco.mju_mat2Quat(quat, R.ravel())
