@@ -9,6 +9,7 @@ ray = pytest.importorskip("ray")
 from resloco.experiments.episode import EpisodeConfig  # noqa: E402
 from resloco.experiments.evaluate import run_variants  # noqa: E402
 from resloco.learn.env import NUM_ACTIONS, NUM_OBS, NUM_PRIVILEGED, EnvConfig  # noqa: E402
+from resloco.parallel import Backend  # noqa: E402
 from resloco.sim.randomize import RandomizationRanges  # noqa: E402
 
 FLAT = RandomizationRanges(terrain_kinds=("flat",), terrain_probs=(1.0,))
@@ -26,9 +27,16 @@ def test_ray_tasks_give_the_local_results(cluster):
     names = ("vanilla-mpc", "res-dyn")
     local = run_variants(names, eps, batch=1)
     remote = run_variants(names, eps, batch=1, ray=cluster)
+    one_at_a_time = run_variants(names, eps, batch=1, backend=Backend(ray=cluster, ray_in_flight=1))
     for n in names:
-        for a, b in zip(local[n], remote[n]):
-            assert a["success"] == b["success"] and a["rms_vel_error"] == b["rms_vel_error"]
+        for a, b, c in zip(local[n], remote[n], one_at_a_time[n]):
+            assert a["success"] == b["success"] == c["success"]
+            assert a["rms_vel_error"] == b["rms_vel_error"] == c["rms_vel_error"]
+
+
+def test_backend_refuses_a_bad_in_flight_limit():
+    with pytest.raises(ValueError, match="ray_in_flight 0"):
+        Backend(ray="local", ray_in_flight=0)
 
 
 def test_training_workers_as_ray_actors_survive_a_dead_actor(cluster):

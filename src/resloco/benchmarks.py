@@ -21,6 +21,7 @@ import json
 import os
 import platform
 import time
+from dataclasses import replace
 
 import mujoco
 import numpy as np
@@ -32,6 +33,7 @@ from resloco.controllers import make_controller
 from resloco.learn.env import EnvConfig, ResidualFootstepEnv
 from resloco.learn.train import PPOConfig, TrainConfig, train
 from resloco.learn.workers import worker_configs
+from resloco.parallel import Backend
 from resloco.sim.batch import BatchSim
 from resloco.sim.world import WorldConfig
 
@@ -160,7 +162,6 @@ def bench_control(num_worlds: int = 100, seconds: float = 1.0) -> dict:
     stN = ctlN.mpc.stats
     tickN = np.asarray(stN.build_s) + np.asarray(stN.solve_s)
     solvers = _solver_comparison(rec.problems, float(np.median(stN.build_s) * 1e3))
-    from dataclasses import replace
 
     c0 = ControllerConfig()
     compiled = replace(c0, mpc=replace(c0.mpc, compiled=True))
@@ -192,61 +193,75 @@ def bench_control(num_worlds: int = 100, seconds: float = 1.0) -> dict:
 
 
 def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, steps_per_env: int = 200,
-                rollouts: tuple[str, ...] = ("async", "sync"), numpy_leg_loop: bool = True) -> dict:
+                rollouts: tuple[str, ...] = ("async", "sync"), numpy_leg_loop: bool = True, repeats: int = 3,
+                compiled_mpc: bool = True) -> dict:
     """End-to-end PPO throughput (collection + update) on the Table I mixed terrain, beside the bare
-    MuJoCo rate of the same worlds (no controller, no learning) measured in the same run. One short
-    training run per rollout mode (``TrainConfig.rollout``); the first is the headline, the others are
-    reported beside it with the ratio.
+    MuJoCo rate of the same worlds (no controller, no learning) measured in the same run.
 
-    Iterations as in training (200 steps per env, actor and critic updated); the figure is the median
-    over the iterations after the first, whose 2 s all start from a reset: every robot settling on
-    four feet at once, with QPs twice the size of a trot's.
+    The measurements are interleaved, ``repeats`` rounds of: bare physics of the same worlds in
+    ``workers`` concurrent processes, a short training run on the fast path (compiled leg loop, and
+    the compiled MPC unless ``compiled_mpc`` is False), and, with ``numpy_leg_loop``, the same run with
+    the batched numpy leg loop and numpy MPC; each ratio is taken within its round, and the median
+    over the rounds is reported with its spread (a host's speed drifts from minute to minute). The
+    other ``rollouts`` modes run once, after the rounds.
 
-    ``numpy_leg_loop``: also run the headline rollout with the batched numpy leg loop instead of the
-    compiled one (``EnvConfig.fused_leg_loop=False``), for the ratio between the two in the same run."""
-
-    env_cfg = EnvConfig(num_envs=num_envs, seed=123)
-    # bare physics of the same worlds (one process: the per-core rate, x workers for the machine)
+    Iterations as in training (200 steps per env, actor and critic updated); a run's figure is the
+    median over the iterations after the first, whose 2 s all start from a reset: every robot settling
+    on four feet at once, with QPs twice the size of a trot's."""
+    c0 = ControllerConfig()
+    fast_ctl = replace(c0, mpc=replace(c0.mpc, compiled=compiled_mpc))
+    env_cfg = EnvConfig(num_envs=num_envs, seed=123, controller=fast_ctl)
+    slow_cfg = replace(env_cfg, controller=c0, fused_leg_loop=False)
+    # bare physics of the same worlds in one process: the per-core rate
     env = ResidualFootstepEnv(env_cfg)
     worlds = [(w.model, w.data) for w in env.sim.worlds]
     n_phys = 200
     bare = num_envs * n_phys / _bare_steps(worlds, n_phys)
     kinds = [w.cfg.terrain.kind for w in env.sim.worlds]
     del env, worlds
-    concurrent = _bare_concurrent(env_cfg, workers, n_phys)
-    from dataclasses import replace
+    rounds = []
+    for _ in range(max(1, repeats)):
+        r = {"bare_concurrent": _bare_concurrent(env_cfg, workers, n_phys),
+             "fast": _train_run(env_cfg, workers, iterations, steps_per_env, rollouts[0])}
+        if numpy_leg_loop:
+            r["numpy"] = _train_run(slow_cfg, workers, iterations, steps_per_env, rollouts[0])
+        r["end_to_end_over_bare_concurrent"] = r["fast"]["policy_steps_per_s"] / (r["bare_concurrent"] / 10.0)
+        if numpy_leg_loop:
+            r["fast_over_numpy"] = r["fast"]["policy_steps_per_s"] / r["numpy"]["policy_steps_per_s"]
+        rounds.append(r)
 
-    runs = {rollouts[0]: _train_run(env_cfg, workers, iterations, steps_per_env, rollouts[0])}
-    ref = None
-    if numpy_leg_loop:  # right after the headline run: the host's speed drifts over minutes
-        ref = _train_run(replace(env_cfg, fused_leg_loop=False), workers, iterations, steps_per_env, rollouts[0])
-    runs.update({r: _train_run(env_cfg, workers, iterations, steps_per_env, r) for r in rollouts[1:]})
-    main = runs[rollouts[0]]
+    def stat(key, sub=None):
+        v = [(r[key][sub] if sub else r[key]) for r in rounds]
+        return {"median": float(np.median(v)), "min": float(np.min(v)), "max": float(np.max(v)),
+                "values": [float(x) for x in v]}
+
+    main = rounds[int(np.argsort([r["fast"]["policy_steps_per_s"] for r in rounds])[len(rounds) // 2])]["fast"]
     out = {
         "rollout": rollouts[0],
-        "policy_steps_per_s": main["policy_steps_per_s"],
-        "policy_steps_per_s_first_iteration": main["policy_steps_per_s_first_iteration"],
-        "iterations": main["iterations"],
+        "compiled_mpc": compiled_mpc,
+        "repeats": len(rounds),
+        "policy_steps_per_s": stat("fast", "policy_steps_per_s")["median"],
+        "policy_steps_per_s_rounds": stat("fast", "policy_steps_per_s"),
+        "end_to_end_over_bare_concurrent": stat("end_to_end_over_bare_concurrent")["median"],
+        "end_to_end_over_bare_concurrent_rounds": stat("end_to_end_over_bare_concurrent"),
         "physics_steps_per_s": float(bare),
-        "physics_steps_per_s_all_workers_estimate": float(bare * workers),
-        "bare_policy_step_equivalent_per_s": float(bare * workers / 10.0),
-        "physics_steps_per_s_all_workers_concurrent": concurrent,
-        "bare_policy_step_equivalent_per_s_concurrent": concurrent / 10.0,
-        "parallel_scaling_of_bare_physics": concurrent / (bare * workers),
+        "physics_steps_per_s_all_workers_concurrent": stat("bare_concurrent")["median"],
+        "bare_policy_step_equivalent_per_s_concurrent": stat("bare_concurrent")["median"] / 10.0,
+        "parallel_scaling_of_bare_physics": stat("bare_concurrent")["median"] / (bare * workers),
         "bare_steps_in_a_row_per_world": BARE_RUN,
-        "end_to_end_over_bare_concurrent": main["policy_steps_per_s"] / (concurrent / 10.0),
-        "num_envs": num_envs, "workers": workers, "steps_per_env": steps_per_env,
+        "num_envs": num_envs, "workers": workers, "steps_per_env": steps_per_env, "iterations": iterations,
         "terrain_mix": {k: kinds.count(k) for k in set(kinds)},
-        "wall_s_including_start_up": main["wall_s_including_start_up"],
         "where_the_time_goes": main["where_the_time_goes"],
         "cpu_use_cores": main["cpu_use_cores"],
     }
+    if numpy_leg_loop:
+        out["numpy_policy_steps_per_s"] = stat("numpy", "policy_steps_per_s")["median"]
+        out["fast_over_numpy"] = stat("fast_over_numpy")["median"]
+        out["fast_over_numpy_rounds"] = stat("fast_over_numpy")
     for r in rollouts[1:]:
-        out[f"{r}_rollout"] = runs[r]
-        out[f"{rollouts[0]}_over_{r}"] = main["policy_steps_per_s"] / runs[r]["policy_steps_per_s"]
-    if ref is not None:
-        out[f"{rollouts[0]}_rollout_numpy_leg_loop"] = ref
-        out["compiled_over_numpy_leg_loop"] = main["policy_steps_per_s"] / ref["policy_steps_per_s"]
+        run = _train_run(env_cfg, workers, iterations, steps_per_env, r)
+        out[f"{r}_rollout"] = run
+        out[f"{rollouts[0]}_over_{r}"] = out["policy_steps_per_s"] / run["policy_steps_per_s"]
     return out
 
 
@@ -353,3 +368,27 @@ def cpu_use(timing: dict) -> dict:
         out["main_user"] = main["cpu_user_s"] / main["wall_s"]
         out["main_system"] = main["cpu_sys_s"] / main["wall_s"]
     return {k: float(v) for k, v in out.items()}
+
+
+def bench_eval(episodes: int = 8, duration: float = 3.0, batch: int = 2) -> dict:
+    """Evaluation episodes per second on the local process pool (1 and 2 processes) and on a local Ray
+    instance (1 and 2 tasks in flight), the same seeded episodes (``resloco eval``'s batches) each time,
+    interleaved in one run; the per-episode results must be equal across the four."""
+    from resloco.experiments.evaluate import eval_set, run_variants
+
+    eps = eval_set(1000, episodes, duration)
+    out, ref = {}, None
+    for name, jobs, ray, in_flight in (("local_1", 1, None, None), ("ray_1", 1, "local", 1),
+                                       ("local_2", 2, None, None), ("ray_2", 1, "local", 2)):
+        backend = Backend(jobs=jobs, ray=ray, ray_in_flight=in_flight)
+        t0 = time.perf_counter()
+        res = run_variants(("vanilla-mpc",), eps, batch=batch, backend=backend)["vanilla-mpc"]
+        wall = time.perf_counter() - t0
+        digest = [(s["success"], s["rms_vel_error"]) for s in res]
+        ref = digest if ref is None else ref
+        out[name] = {"episodes_per_s": episodes / wall, "wall_s": wall, "same_results_as_local_1": digest == ref}
+    base = out["local_1"]["episodes_per_s"]
+    for name in out:
+        out[name]["over_local_1"] = out[name]["episodes_per_s"] / base
+    return {"episodes": episodes, "episode_s": duration, "batch": batch, "backends": out,
+            "note": "each backend's first call includes its start-up (process spawn, Ray start)"}

@@ -44,14 +44,18 @@ def ray_dead_errors() -> tuple:
 @dataclass(frozen=True)
 class Backend:
     """Runs a module-level function over a list of tasks: in order here (``jobs`` 1), in ``jobs`` spawned
-    processes, or as Ray tasks (``ray`` set). The results are in task order either way."""
+    processes, or as Ray tasks (``ray`` set; at most ``ray_in_flight`` at a time, None: as many as the
+    cluster takes). The results are in task order either way."""
 
     jobs: int = 1
     ray: str | None = None
+    ray_in_flight: int | None = None
 
     def __post_init__(self):
         if self.jobs < 1:
             raise ValueError(f"jobs {self.jobs} must be >= 1")
+        if self.ray_in_flight is not None and self.ray_in_flight < 1:
+            raise ValueError(f"ray_in_flight {self.ray_in_flight} must be >= 1 (or None)")
 
     def map(self, fn, tasks: list) -> list:
         if self.ray is not None:
@@ -59,7 +63,15 @@ class Backend:
 
             init_ray(self.ray)
             remote = ray.remote(num_cpus=1)(fn)
-            return ray.get([remote.remote(t) for t in tasks])
+            if self.ray_in_flight is None:
+                return ray.get([remote.remote(t) for t in tasks])
+            refs, pending = [], []
+            for t in tasks:
+                if len(pending) >= self.ray_in_flight:
+                    _, pending = ray.wait(pending, num_returns=1)
+                refs.append(remote.remote(t))
+                pending.append(refs[-1])
+            return ray.get(refs)
         if self.jobs == 1 or len(tasks) <= 1:
             return [fn(t) for t in tasks]
         import multiprocessing as mp

@@ -277,16 +277,18 @@ def cmd_export(a) -> int:
 
 
 def cmd_bench(a) -> int:
-    from resloco.benchmarks import bench_control, bench_train
+    from resloco.benchmarks import bench_control, bench_eval, bench_train
 
     if a.worlds < 1:
         raise ValueError(f"--worlds {a.worlds} must be >= 1")
     if a.what == "control":
         out = bench_control(num_worlds=a.worlds, seconds=a.seconds)
     elif a.what == "train":
-        out = bench_train(num_envs=a.worlds, workers=a.workers)
+        out = bench_train(num_envs=a.worlds, workers=a.workers, repeats=a.repeats)
+    elif a.what == "eval":
+        out = bench_eval()
     else:
-        raise ValueError(f"bench {a.what!r} is not known; allowed: control, train")
+        raise ValueError(f"bench {a.what!r} is not known; allowed: control, train, eval")
     text = json.dumps(out, indent=1)
     print(text)
     if a.json:

@@ -115,11 +115,14 @@ def _parser() -> argparse.ArgumentParser:
     k.add_argument("--out", default="runs/soak")
 
     b = sub.add_parser("bench", help="speed figures, each beside a baseline measured in the same run")
-    b.add_argument("what", nargs="?", default="control", help="control | train")
+    b.add_argument("what", nargs="?", default="control",
+                   help="control (MPC tick, closed-loop overhead) | train (PPO throughput against bare physics) | "
+                        "eval (episodes/s on the local pool and on Ray)")
     b.add_argument("--json", default=None)
     b.add_argument("--worlds", type=int, default=100)
     b.add_argument("--seconds", type=float, default=1.0)
     b.add_argument("--workers", type=int, default=2)
+    b.add_argument("--repeats", type=int, default=3, help="train: interleaved rounds (bare, fast, numpy) (default 3)")
 
     e = sub.add_parser("eval", help="held-out Table I evaluation set, per controller")
     e.add_argument("--controllers", default="vanilla-mpc,res-dyn,res-const,res-all",
@@ -147,8 +150,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--rollout", default="async",
                    help="async (each worker runs the policy on its envs for the whole rollout; default) | sync "
                         "(the main process runs the policy, every env step waits for all workers)")
-    t.add_argument("--compiled-mpc", action="store_true",
-                   help="solve the worlds' MPC QPs in one compiled call (MPCConfig.compiled; same forces to rounding)")
+    t.add_argument("--compiled-mpc", action=argparse.BooleanOptionalAction, default=True,
+                   help="solve the worlds' MPC QPs in one compiled call (MPCConfig.compiled; the same forces to "
+                        "rounding; default on, --no-compiled-mpc: the numpy MPC)")
     t.add_argument("--leg-loop", default="compiled",
                    help="compiled (the nine leg ticks between two MPC ticks run world by world in one numba call; "
                         "default) | numpy (the batched numpy loop, which the shipped checkpoint was trained on)")
