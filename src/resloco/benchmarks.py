@@ -370,17 +370,20 @@ def cpu_use(timing: dict) -> dict:
     return {k: float(v) for k, v in out.items()}
 
 
-def bench_eval(episodes: int = 8, duration: float = 3.0, batch: int = 2) -> dict:
+def bench_eval(episodes: int = 16, duration: float = 3.0, batch: int = 2) -> dict:
     """Evaluation episodes per second on the local process pool (1 and 2 processes) and on a local Ray
-    instance (1 and 2 tasks in flight), the same seeded episodes (``resloco eval``'s batches) each time,
-    interleaved in one run; the per-episode results must be equal across the four."""
+    instance (1 and 2 tasks in flight): the same seeded episodes (``resloco eval``'s batches) each time,
+    interleaved in one run, each backend warmed up first (processes spawned, Ray started, one batch
+    run) so that the figure is the steady rate. The per-episode results must be equal across the four."""
     from resloco.experiments.evaluate import eval_set, run_variants
 
     eps = eval_set(1000, episodes, duration)
+    warm = eval_set(999, 2 * batch, 0.5)
     out, ref = {}, None
     for name, jobs, ray, in_flight in (("local_1", 1, None, None), ("ray_1", 1, "local", 1),
                                        ("local_2", 2, None, None), ("ray_2", 1, "local", 2)):
         backend = Backend(jobs=jobs, ray=ray, ray_in_flight=in_flight)
+        run_variants(("vanilla-mpc",), warm, batch=batch, backend=backend)
         t0 = time.perf_counter()
         res = run_variants(("vanilla-mpc",), eps, batch=batch, backend=backend)["vanilla-mpc"]
         wall = time.perf_counter() - t0
@@ -391,4 +394,4 @@ def bench_eval(episodes: int = 8, duration: float = 3.0, batch: int = 2) -> dict
     for name in out:
         out[name]["over_local_1"] = out[name]["episodes_per_s"] / base
     return {"episodes": episodes, "episode_s": duration, "batch": batch, "backends": out,
-            "note": "each backend's first call includes its start-up (process spawn, Ray start)"}
+            "note": "the local pool spawns its processes for each call; Ray keeps its workers"}

@@ -11,6 +11,7 @@ from resloco.control.controller import Controller, ControllerConfig
 from resloco.residual.dynamics import SOURCES, AnalyticResidual
 from resloco.residual.footstep import ConstantFootstepResidual, PolicyFootstepResidual
 from resloco.residual.learned import LearnedResidual, ShadowResidual
+from resloco.residual.variants import VARIANTS, ActionResidual
 from resloco.residual.window import WindowResidual
 
 CONTROLLERS = ("vanilla-mpc", "res-dyn", "res-all", "res-const", "resdyn-window")
@@ -41,9 +42,25 @@ analytic residual and runs π_RD beside it on the same inputs (recorded as ``f_r
 residual beside it."""
 
 
+LEARNED_BASELINES = tuple(n for n in VARIANTS if n != "res-all")
+"""The paper's learned baselines (:mod:`resloco.residual.variants`): controllers that need a policy
+trained with ``resloco train --variant NAME`` (``--policy``, or the shipped ``checkpoints/NAME``)."""
+
+
+def default_policy(name: str) -> str:
+    """The shipped policy checkpoint of a learned variant."""
+    return DEFAULT_POLICY if name == "res-all" else shipped(f"checkpoints/{name.replace('-', '_')}/checkpoint.pt")
+
+
+def available_controllers() -> tuple[str, ...]:
+    """Every controller that runs here: the ones of :data:`CONTROLLERS`, and each learned baseline whose
+    shipped checkpoint exists."""
+    return CONTROLLERS + tuple(n for n in LEARNED_BASELINES if Path(default_policy(n)).exists())
+
+
 def check_controller(name: str) -> str:
-    if name not in CONTROLLERS:
-        raise ValueError(f"controller {name!r} is not available; allowed: {', '.join(CONTROLLERS)}")
+    if name not in CONTROLLERS and name not in LEARNED_BASELINES:
+        raise ValueError(f"controller {name!r} is not available; allowed: {', '.join(CONTROLLERS + LEARNED_BASELINES)}")
     return name
 
 
@@ -58,11 +75,25 @@ def make_controller(name: str, num_envs: int, cfg: ControllerConfig = Controller
                     rd_source: str = "commanded", rd_cutoff: float = 10.0, policy: str | None = None,
                     rd_checkpoint: str | None = None) -> Controller:
     """The named controller. res-all carries its π_RF as ``ctl.footstep_policy`` (the episode runner
-    feeds it at 100 Hz), res-const its constant residual; the others have ``footstep_policy = None``."""
+    feeds it at 100 Hz), res-const its constant residual, a learned baseline its policy (and, for the
+    dynRL variants, an :class:`ActionResidual` as ``ctl.rd``); the others have ``footstep_policy = None``.
+    ``ctl.action_space`` says how the policy's action reaches the controller (:func:`apply_action`)."""
     check_controller(name)
     check_rd(rd, rd_source)
     ctl = Controller(num_envs, cfg)
     ctl.footstep_policy = None
+    ctl.action_space = VARIANTS["res-all"].actions
+    if name in LEARNED_BASELINES:  # rd is the variant's own: none, or the policy's dynamics action
+        v = VARIANTS[name]
+        path = policy or default_policy(name)
+        if not Path(path).exists():
+            raise ValueError(f"controller {name!r} needs a policy: {path!r} does not exist; train one with "
+                             f"`resloco train --variant {name}` or pass --policy")
+        ctl.action_space = v.actions
+        ctl.footstep_policy = PolicyFootstepResidual(path, num_envs, expected=v.actions.size)
+        ctl.rd = ActionResidual(num_envs) if v.rd == "action" else None
+        ctl.joint_residual = v.actions.joints
+        return ctl
     if name == "res-all":
         ctl.footstep_policy = PolicyFootstepResidual(policy or DEFAULT_POLICY, num_envs)
     elif name == "res-const":

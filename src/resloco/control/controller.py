@@ -124,6 +124,12 @@ class Controller:
         """The foothold residual in force per leg (yaw-aligned frame, m): see ``hold_foothold_residual``."""
         self.dphi_res = np.zeros((N, 4))
         """The phase residual in force per leg and control tick: see ``phase_residual``."""
+        self.dq_res = np.zeros((N, 12))
+        """Joint-position residuals (rad) in force: ``joint_kp``·δq joins the leg torques (set by
+        :meth:`set_joint_residual`; used by the jpos-dynRL variant)."""
+        self.joint_kp = 0.0
+        self.joint_residual = False
+        """Whether joint-position residuals are in use (the compiled leg loop does not carry them)."""
         self._dp_cmd = np.zeros((N, 4, 3))
         self._dphi_cmd = np.zeros((N, 4))
         self._seg_latched = np.ones((N, 4), dtype=bool)
@@ -162,6 +168,13 @@ class Controller:
         if dphi is not None:
             self._dphi_cmd = np.array(dphi, dtype=float)
 
+    def set_joint_residual(self, dq: np.ndarray, kp: float) -> None:
+        """Joint-position residuals δq (N, 12, rad) added to the leg controller's targets with stiffness
+        ``kp`` (N m/rad): from the next tick on, every leg's torque gets kp·δq."""
+        self.dq_res = np.asarray(dq, dtype=float).copy()
+        self.joint_kp = float(kp)
+        self.joint_residual = True
+
     def _take_footstep_residual(self) -> None:
         """At an MPC tick, before the gait advances: the residuals set by :meth:`set_footstep_residual`
         come into force (:attr:`dp_res_h`, :attr:`dphi_res`, the gait's planning rate)."""
@@ -195,6 +208,7 @@ class Controller:
         self.dphi_res[mask] = 0.0
         self._dp_cmd[mask] = 0.0
         self._dphi_cmd[mask] = 0.0
+        self.dq_res[mask] = 0.0
         self._seg_latched[mask] = self.gait.segment_stance[mask]
         feet = self._feet_world(state)
         self.liftoff_w[mask] = feet[mask]
@@ -339,6 +353,8 @@ class Controller:
         if cfg.compensate_legs:
             bias = state.leg_bias if cfg.stance_bias else state.leg_bias * np.repeat(~gait.stance, 3, axis=1)
             tau = tau + bias + go1.JOINT_DAMPING * state.qd + go1.JOINT_FRICTIONLOSS * np.tanh(state.qd / 0.05)
+        if self.joint_residual:
+            tau = tau + self.joint_kp * self.dq_res
         if self._holding.any() and (cfg.settle_kp > 0 or cfg.settle_kd > 0):
             pd = cfg.settle_kp * (go1.HOME_JOINTS - state.q) - cfg.settle_kd * state.qd
             tau = tau + pd * self._holding[:, None]

@@ -152,6 +152,8 @@ def unsupported(ctl, state_source: str = "truth") -> str | None:
     rd = ctl.rd
     if rd is not None and not (type(rd).__dict__.get("compiled_leg_loop", False) and rd.source == "commanded"):
         return f"residual dynamics {type(rd).__name__}: only the analytic one with commanded forces is compiled"
+    if getattr(ctl, "joint_residual", False):
+        return "joint-position residuals: only the footstep residuals are compiled"
     if ctl.cfg.decimation < 2:
         return "no leg ticks between two MPC ticks"
     return None

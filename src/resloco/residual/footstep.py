@@ -54,9 +54,11 @@ def scale_action(a: np.ndarray, dp_scale=DP_SCALE, dphi_scale: float = DPHI_SCAL
 
 
 class PolicyFootstepResidual:
-    """π_RF from a ``resloco train`` checkpoint (rsl_rl actor: empirical normaliser + MLP, deterministic)."""
+    """π_RF (or another learned variant's policy) from a ``resloco train`` checkpoint (rsl_rl actor:
+    empirical normaliser + MLP, deterministic). ``num_actions``: the size of its output, ``expected``
+    the size the caller's action space needs (a mismatch is a one-line error naming the file)."""
 
-    def __init__(self, checkpoint: str, num_envs: int, hidden_dims=(256, 128)):
+    def __init__(self, checkpoint: str, num_envs: int, hidden_dims=(256, 128), expected: int = NUM_ACTIONS):
         import torch
 
         sd = load_checkpoint(checkpoint, "policy checkpoint", ("actor_state_dict",),
@@ -64,7 +66,12 @@ class PolicyFootstepResidual:
         layers, dims = [], [NUM_OBS, *hidden_dims]
         for i in range(len(hidden_dims)):
             layers += [torch.nn.Linear(dims[i], dims[i + 1]), torch.nn.LeakyReLU()]
-        layers.append(torch.nn.Linear(dims[-1], NUM_ACTIONS))
+        w_out = sd.get(f"mlp.{2 * len(hidden_dims)}.weight")
+        self.num_actions = int(w_out.shape[0]) if w_out is not None else -1
+        if self.num_actions != expected:
+            raise ValueError(f"policy checkpoint {checkpoint!r} has {self.num_actions} actions; this controller "
+                             f"needs {expected}")
+        layers.append(torch.nn.Linear(dims[-1], self.num_actions))
         self.mlp = torch.nn.Sequential(*layers)
         self.mlp.load_state_dict({k[len("mlp."):]: v for k, v in sd.items() if k.startswith("mlp.")})
         self.mean = sd["obs_normalizer._mean"].reshape(-1).numpy()
