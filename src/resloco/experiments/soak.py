@@ -63,20 +63,8 @@ def _soak_batch(task) -> list[dict]:
     return out
 
 
-def soak(out: str = "runs/soak", episodes: int = 1000, seed: int = SOAK_SEED, duration: float = 3.0,
-         batch: int = 25, jobs: int = 2, ray: str | None = None, verbose: bool = True) -> dict:
-    items = soak_set(episodes, seed, duration)
-    groups: dict = {}
-    for i, (ctl, est, ep) in enumerate(items):
-        groups.setdefault((ctl, est), []).append((i, ep))
-    tasks = []
-    for key, members in groups.items():
-        for j in range(0, len(members), batch):
-            part = members[j:j + batch]
-            tasks.append((key, [i for i, _ in part], [e for _, e in part]))
-    t0 = time.perf_counter()
-    rows = sorted((r for part in Backend(jobs=jobs, ray=ray).map(_soak_batch, tasks) for r in part),
-                  key=lambda r: r["index"])
+def _summary(rows: list[dict], episodes: int, seed: int, duration: float, wall: float) -> dict:
+    rows = sorted(rows, key=lambda r: r["index"])
     per = {}
     for r in rows:
         c = per.setdefault(r["controller"], {"episodes": 0, "crashes": 0, "nonfinite_torque_episodes": 0,
@@ -88,13 +76,36 @@ def soak(out: str = "runs/soak", episodes: int = 1000, seed: int = SOAK_SEED, du
         c["nonfinite_torque_episodes"] += int(r["nonfinite_torque_ticks"] > 0)
         c["qp_failures"] += r["mpc_failures_batch"]
         c["success"] += int(r["success"])
-    summary = {"episodes": episodes, "seed": seed, "duration_s": duration, "wall_s": time.perf_counter() - t0,
-               "crashes": sum(c["crashes"] for c in per.values()),
-               "nonfinite_torque_episodes": sum(c["nonfinite_torque_episodes"] for c in per.values()),
-               "qp_failures": sum(c["qp_failures"] for c in per.values()),
-               "per_controller": per, "crash_examples": [r for r in rows if r["crash"]][:20]}
-    os.makedirs(out, exist_ok=True)
-    write_json(os.path.join(out, "soak.json"), summary)
+    return {"episodes": episodes, "episodes_done": len(rows), "complete": len(rows) == episodes, "seed": seed,
+            "duration_s": duration, "wall_s": wall,
+            "crashes": sum(c["crashes"] for c in per.values()),
+            "nonfinite_torque_episodes": sum(c["nonfinite_torque_episodes"] for c in per.values()),
+            "qp_failures": sum(c["qp_failures"] for c in per.values()),
+            "per_controller": per, "crash_examples": [r for r in rows if r["crash"]][:20]}
+
+
+def soak(out: str = "runs/soak", episodes: int = 1000, seed: int = SOAK_SEED, duration: float = 3.0,
+         batch: int = 25, jobs: int = 2, ray: str | None = None, verbose: bool = True, chunk: int = 40) -> dict:
+    """Runs the soak set and writes ``out/soak.json``: after every ``chunk`` tasks (batches), so that a long
+    soak stopped early leaves its summary so far (``episodes_done``, ``complete``)."""
+    items = soak_set(episodes, seed, duration)
+    groups: dict = {}
+    for i, (ctl, est, ep) in enumerate(items):
+        groups.setdefault((ctl, est), []).append((i, ep))
+    per_group = [[(key, [i for i, _ in members[j:j + batch]], [e for _, e in members[j:j + batch]])
+                  for j in range(0, len(members), batch)] for key, members in groups.items()]
+    # round-robin over the (controller, estimator) groups, so every chunk covers all of them
+    tasks = [t for k in range(max(map(len, per_group))) for g in per_group if k < len(g) for t in [g[k]]]
+    t0 = time.perf_counter()
+    rows: list[dict] = []
+    backend = Backend(jobs=jobs, ray=ray)
+    for k in range(0, len(tasks), chunk):  # the summary is rewritten after every chunk of tasks
+        rows += [r for part in backend.map(_soak_batch, tasks[k:k + chunk]) for r in part]
+        summary = _summary(rows, episodes, seed, duration, time.perf_counter() - t0)
+        os.makedirs(out, exist_ok=True)
+        write_json(os.path.join(out, "soak.json"), summary)
+        if verbose and k + chunk < len(tasks):
+            print(f"{summary['episodes_done']} of {episodes} episodes: {summary['crashes']} crashes so far", flush=True)
     if verbose:
         print(f"{episodes} episodes of {duration:g} s: {summary['crashes']} crashes, "
               f"{summary['nonfinite_torque_episodes']} with non-finite torques, {summary['qp_failures']} QP "
