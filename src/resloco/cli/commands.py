@@ -181,7 +181,12 @@ def cmd_train(a) -> int:
 
     c0 = ControllerConfig()
     ctl = replace(c0, mpc=replace(c0.mpc, compiled=True)) if a.compiled_mpc else c0
-    env = EnvConfig(num_envs=a.num_envs, seed=a.seed, controller=ctl,
+    from resloco.residual.variants import check_variant
+
+    check_variant(a.variant)
+    if a.dataset and check_variant(a.variant).rd != "analytic":
+        raise ValueError(f"--dataset records the analytic residual; --variant {a.variant} has none")
+    env = EnvConfig(num_envs=a.num_envs, seed=a.seed, controller=ctl, variant=a.variant,
                     ranges=replace(ranges, randomize_mpc_weights=a.randomize_mpc_weights),
                     dataset_dir=a.dataset, dataset_max_samples=a.dataset_max_samples,
                     dataset_env_stride=a.dataset_env_stride,

@@ -162,6 +162,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="draw the MPC's cost weights per episode (w_p, w_phi in [10, 30], w_v, w_omega in "
                         "[0.1, 0.3]) and apply them to that episode's MPC (default: on, the paper's model)")
     t.add_argument("--resume", action="store_true")
+    t.add_argument("--variant", default="res-all",
+                   help="the learned controller to train: res-all (π_RF; default) | fpos-phase | phase | "
+                        "fpos-phase-dynRL | jpos-dynRL (the paper's learned baselines, resloco.residual.variants)")
     t.add_argument("--preset", default="table1",
                    help="randomisation ranges: table1 (the paper's Table I; default) | table3 (Table I with the "
                         "ablation's payload M_p in [0.9, 1.8]M and h_env in [0, 0.2] m)")

@@ -29,8 +29,8 @@ from resloco.estimation.contact import MomentumContactDetector
 from resloco.estimation.kalman import LinearKF
 from resloco.geometry import matrix_from_quat, rpy_from_matrix
 from resloco.planning.footstep import yaw_rotation
-from resloco.residual.footstep import scale_action
 from resloco.residual.learned import AccelerometerFilter
+from resloco.residual.variants import apply_action
 from resloco.robots import go1
 from resloco.sim.batch import BatchSim
 from resloco.sim.world import WorldConfig
@@ -161,7 +161,7 @@ def run_episodes(episodes: list[EpisodeConfig], controller: str = "vanilla-mpc",
                 pol.obs.reset(st.q, st.qd)
             else:
                 pol.obs.push(st.q, st.qd)
-            ctl.set_footstep_residual(*scale_action(pol.action(pol.obs.build(cmd, st, ctl, sim.tau))))
+            apply_action(ctl, pol.action(pol.obs.build(cmd, st, ctl, sim.tau)), ctl.action_space)
         if est.kf is not None and k % ctl.cfg.decimation == 0:
             ctl.map_offset = est.truth().p_w - st.p_w  # the height map is robot-centric: aligned with the estimate
         tau = ctl.step(st, cmd)

@@ -64,14 +64,14 @@ except ImportError:  # pragma: no cover - the package is a declared dependency
 
 from resloco.control.fused import FusedLegLoop, unsupported
 from resloco.learn.dataset import DatasetWriter
-from resloco.residual.footstep import (
+from resloco.residual.footstep import (  # noqa: F401 - NUM_ACTIONS re-exported: res-all's action size
     DP_SCALE,
     DPHI_SCALE,
     NUM_ACTIONS,
     NUM_OBS,
     ObservationBuilder,
-    scale_action,
 )
+from resloco.residual.variants import ActionResidual, apply_action, check_variant
 
 
 @dataclass(frozen=True)
@@ -137,6 +137,9 @@ class EnvConfig:
     (:mod:`resloco.control.fused`): the same controller and physics, about 1.5x the throughput, equal to
     the numpy path to ~1e-14 after an env step but not bitwise. False keeps the batched numpy loop (the shipped
     checkpoint's training ran on it)."""
+    variant: str = "res-all"
+    """The learned controller trained (:data:`resloco.residual.variants.VARIANTS`): its action space and
+    residual dynamics. The variants with a dynamics or joint action run the numpy leg loop."""
 
     def first_push_time(self) -> float:
         """Earliest start of a random push (s): half a second after settling and the command ramp."""
@@ -159,7 +162,9 @@ class ResidualFootstepEnv(VecEnv):
     def __init__(self, cfg: EnvConfig = EnvConfig(), device: str = "cpu"):
         self.cfg = cfg
         self.num_envs = N = cfg.num_envs
-        self.num_actions = NUM_ACTIONS
+        v = check_variant(cfg.variant)
+        self.space = v.actions
+        self.num_actions = v.actions.size
         self.max_episode_length = cfg.episode_length
         self.device = device
         self.episode_length_buf = torch.zeros(N, dtype=torch.long)
@@ -169,7 +174,10 @@ class ResidualFootstepEnv(VecEnv):
         self._payload_pos = [self._draw_payload_pos(i) for i in range(N)]
         self.sim = BatchSim([self._world_config(p, i) for i, p in enumerate(self._params)],
                             imu_every_step=cfg.dataset_dir is not None)
-        self.ctl = make_controller("res-dyn", N, cfg.controller)
+        self.ctl = make_controller("res-dyn" if v.rd == "analytic" else "vanilla-mpc", N, cfg.controller)
+        if v.rd == "action":
+            self.ctl.rd = ActionResidual(N)
+        self.ctl.joint_residual = v.actions.joints
         self.ctl.terrains = [w.cfg.terrain for w in self.sim.worlds]
         self.decimation = cfg.controller.decimation
         self.cmd = np.zeros((N, 3))
@@ -277,8 +285,8 @@ class ResidualFootstepEnv(VecEnv):
 
     def step(self, actions: torch.Tensor):
         N = self.num_envs
-        dp, dphi = scale_action(actions.detach().cpu().numpy().astype(float), self.cfg.dp_scale, self.cfg.dphi_scale)
-        self.ctl.set_footstep_residual(dp, dphi)
+        apply_action(self.ctl, actions.detach().cpu().numpy().astype(float), self.space, self.cfg.dp_scale,
+                     self.cfg.dphi_scale)
         cmd = self.cmd_now = self._command()
         clock = time.perf_counter
         t_start = clock()
@@ -301,7 +309,7 @@ class ResidualFootstepEnv(VecEnv):
             t_sim += clock() - t1
         self.tau = tau
         st = self._state()
-        f_hat = self.ctl.rd.value()
+        f_hat = self.ctl.rd.value() if self.ctl.rd is not None else np.zeros((N, 12))
         if self.dataset is not None:
             k = slice(None, None, self.cfg.dataset_env_stride)
             st.acc_b = self._acc.y.copy()

@@ -21,6 +21,10 @@ from resloco.learn.config import ROLLOUTS, CurriculumConfig, PPOConfig, TrainCon
 from resloco.learn.curves import load_config, plot_curve, read_curve, write_curve
 from resloco.learn.env import ResidualFootstepEnv, obs_dict
 from resloco.learn.workers import ParallelEnv, collect, cpu_since
+from resloco.residual.variants import ActionSpace, check_variant
+
+PHASE = ActionSpace().slices()["phase"]
+"""Where res-all's phase actions sit (the default of the helpers below)."""
 
 
 class _EpisodeStats:
@@ -101,6 +105,8 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
     learns as usual)."""
     from rsl_rl.runners import OnPolicyRunner
 
+    parts = check_variant(cfg.env.variant).actions.slices()
+    phase = parts.get("phase")
     os.makedirs(out, exist_ok=True)
     ckpt = os.path.join(out, "checkpoint.pt")
     if resume and not os.path.exists(ckpt):
@@ -141,18 +147,18 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
                 g["lr"] = cfg.ppo.learning_rate
             runner.alg.learning_rate = cfg.ppo.learning_rate
         if phase_std is not None:
-            _set_phase_std(runner.alg.actor, phase_std)
+            _set_phase_std(runner.alg.actor, phase_std, phase)
         if reset_head:
             _last_linear(runner.alg.actor).reset_parameters()
             _small_last_layer(runner.alg.actor, cfg.ppo.last_layer_scale)
         if phase_shift:
-            _shift_phase_bias(runner.alg.actor, phase_shift)
+            _shift_phase_bias(runner.alg.actor, phase_shift, phase)
     else:
         _small_last_layer(runner.alg.actor, cfg.ppo.last_layer_scale)
         if cfg.ppo.phase_init_std is not None:
-            _set_phase_std(runner.alg.actor, cfg.ppo.phase_init_std)
+            _set_phase_std(runner.alg.actor, cfg.ppo.phase_init_std, phase)
         if cfg.ppo.phase_init_bias:
-            _shift_phase_bias(runner.alg.actor, cfg.ppo.phase_init_bias)
+            _shift_phase_bias(runner.alg.actor, cfg.ppo.phase_init_bias, phase)
     if freeze_hidden:
         last = _last_linear(runner.alg.actor)
         for m in runner.alg.actor.mlp.modules():
@@ -186,13 +192,13 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
         for it in range(start, cfg.iterations):
             t_it = time.time()
             losses = _iteration(runner, env, cfg.ppo.num_steps_per_env, freeze_actor=it < warm_until,
-                                rollout=cfg.rollout)
+                                rollout=cfg.rollout, parts=parts)
             stats = env.stats.pop()
             dt = time.time() - t_it
             hazard = stats.pop("falls_per_step") * cfg.env.episode_length
             # counted on from the last row: a resumed run may use another batch size than its past
             steps_before = int(float(rows[-1]["policy_steps"])) if rows else it * steps_per_it
-            stat_keys = ("update_s", "kl", "clip_fraction", "learning_rate", "std_foothold", "std_phase")
+            stat_keys = ("update_s", "kl", "clip_fraction", "learning_rate", *(STD_COLUMNS[n] for n in parts))
             rows.append({"iteration": it, "policy_steps": steps_before + steps_per_it,
                          "steps_per_s": steps_per_it / dt, **stats, "fall_hazard": hazard, "level": level,
                          "worker_restarts": getattr(env.env, "restarts", 0),
@@ -262,20 +268,24 @@ def _small_last_layer(actor, scale: float) -> None:
         last.bias.zero_()
 
 
-def _shift_phase_bias(actor, shift: float) -> None:
-    """Add ``shift`` to the mean of the four phase actions (the output layer's last four biases)."""
+def _shift_phase_bias(actor, shift: float, phase: slice | None = PHASE) -> None:
+    """Add ``shift`` to the mean of the phase actions (their output-layer biases; none: nothing)."""
+    if phase is None:
+        return
     with torch.no_grad():
-        _last_linear(actor).bias[12:16] += shift
+        _last_linear(actor).bias[phase] += shift
 
 
-def _set_phase_std(actor, std: float) -> None:
-    """Set the action noise of the four phase actions (the last four of the 16)."""
+def _set_phase_std(actor, std: float, phase: slice | None = PHASE) -> None:
+    """Set the action noise of the phase actions (none: nothing)."""
+    if phase is None:
+        return
     d = actor.distribution
     with torch.no_grad():
         if hasattr(d, "std_param"):
-            d.std_param[12:16] = std
+            d.std_param[phase] = std
         else:
-            d.log_std_param[12:16] = float(np.log(std))
+            d.log_std_param[phase] = float(np.log(std))
 
 
 def _previous_gamma(out: str) -> float | None:
@@ -286,7 +296,8 @@ def _previous_gamma(out: str) -> float | None:
         return None
 
 
-def _iteration(runner, env, num_steps: int, freeze_actor: bool = False, rollout: str = "sync") -> dict:
+def _iteration(runner, env, num_steps: int, freeze_actor: bool = False, rollout: str = "sync",
+               parts: dict[str, slice] = ActionSpace().slices()) -> dict:
     """One PPO iteration: collect num_steps per env, then update (rsl_rl's algorithm, our loop). With
     ``freeze_actor`` the actor's network and action noise get no gradient (the critic learns; the
     observation normaliser keeps its statistics). ``rollout``: ``sync`` steps the envs from
@@ -331,11 +342,15 @@ def _iteration(runner, env, num_steps: int, freeze_actor: bool = False, rollout:
         for p, t in zip(params, trainable):
             p.requires_grad_(t)
     losses["update_s"] = time.perf_counter() - t_update
-    losses.update(_update_stats(alg, batch))
+    losses.update(_update_stats(alg, batch, parts))
     return losses
 
 
-def _update_stats(alg, batch) -> dict:
+STD_COLUMNS = {"footholds": "std_foothold", "phase": "std_phase", "dynamics": "std_dynamics", "joints": "std_joints"}
+"""The curve's column for the mean action noise of each part of the action (``ActionSpace.PARTS``)."""
+
+
+def _update_stats(alg, batch, parts: dict[str, slice] = ActionSpace().slices()) -> dict:
     """What the update did to the policy, over the whole rollout: mean KL(old ‖ new), the fraction of
     samples whose probability ratio left the clip range, the learning rate, the mean action noise of the
     foothold and phase actions."""
@@ -348,19 +363,20 @@ def _update_stats(alg, batch) -> dict:
         clipped = ((ratio - 1.0).abs() > alg.clip_param).float().mean()
         std = new[1].mean(dim=0)
     return {"kl": float(kl), "clip_fraction": float(clipped), "learning_rate": float(alg.learning_rate),
-            "std_foothold": float(std[:12].mean()), "std_phase": float(std[12:16].mean())}
+            **{STD_COLUMNS[name]: float(std[sl].mean()) for name, sl in parts.items()}}
 
 
 def _validate(runner, cfg: TrainConfig, out: str, it: int) -> dict:
-    """The current policy as res-all on the validation set (deterministic: the actor's mean)."""
-
+    """The current policy as its controller (res-all, or the variant trained) on the validation set
+    (deterministic: the actor's mean)."""
     path = os.path.join(out, "val_policy.pt")
     _save(runner, path, it)
-    res = evaluate(("res-all",), out=os.path.join(out, "val"), seed=cfg.val_seed, n=cfg.val_episodes,
+    name = cfg.env.variant
+    res = evaluate((name,), out=os.path.join(out, "val"), seed=cfg.val_seed, n=cfg.val_episodes,
                    policy=path, jobs=max(1, min(cfg.workers, cfg.val_episodes)), duration=cfg.val_duration,
                    disturbances=cfg.val_disturbances, batch=-(-cfg.val_episodes // max(1, cfg.workers)),
                    verbose=False, ray=cfg.ray)
-    return res["res-all"]
+    return res[name]
 
 
 def _save(runner, path: str, it: int) -> None:

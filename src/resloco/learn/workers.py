@@ -23,8 +23,9 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from resloco.learn.env import NUM_ACTIONS, EnvConfig, ResidualFootstepEnv, obs_dict
+from resloco.learn.env import EnvConfig, ResidualFootstepEnv, obs_dict
 from resloco.parallel import init_ray, ray_dead_errors
+from resloco.residual.variants import check_variant
 
 try:
     from rsl_rl.env import VecEnv
@@ -177,7 +178,7 @@ class ParallelEnv(VecEnv):
             raise ValueError(f"workers {workers} must be between 1 and num_envs={cfg.num_envs}")
         self.cfg = cfg
         self.num_envs = cfg.num_envs
-        self.num_actions = NUM_ACTIONS
+        self.num_actions = check_variant(cfg.variant).actions.size
         self.max_episode_length = cfg.episode_length
         self.device = device
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)

@@ -48,6 +48,15 @@ class ActionSpace:
     def size(self) -> int:
         return sum(n for name, n in self.PARTS if getattr(self, name))
 
+    def slices(self) -> dict[str, slice]:
+        """Where each present part sits in the action vector."""
+        out, k = {}, 0
+        for name, n in self.PARTS:
+            if getattr(self, name):
+                out[name] = slice(k, k + n)
+                k += n
+        return out
+
     def split(self, a: np.ndarray) -> dict[str, np.ndarray]:
         """The action (N, size), clipped to [−1, 1], as its four parts (absent parts zero), unscaled; the
         parts keep the action's dtype."""

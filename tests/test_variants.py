@@ -1,0 +1,104 @@
+"""The learned variants' action adapters (resloco.residual.variants): sizes and bounds, zero action equals
+the nominal controller, the RL dynamics residual reaches the MPC, joint-position residuals reach the
+torques, and a smoke training of each variant that resumes and is evaluated as its controller."""
+
+import copy
+import os
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from resloco.control.state import RobotState
+from resloco.controllers import check_controller, make_controller
+from resloco.learn.env import EnvConfig, ResidualFootstepEnv
+from resloco.learn.train import PPOConfig, TrainConfig, train
+from resloco.residual.variants import DYN_SCALE, JOINT_KP, JOINT_SCALE, VARIANTS, ActionSpace, apply_action
+from resloco.sim.batch import BatchSim
+from resloco.sim.randomize import RandomizationRanges
+from resloco.sim.world import WorldConfig
+
+FLAT = RandomizationRanges(terrain_kinds=("flat",), terrain_probs=(1.0,))
+SIZES = {"res-all": 16, "fpos-phase": 16, "phase": 4, "fpos-phase-dynRL": 22, "jpos-dynRL": 18}
+
+
+def test_action_sizes_parts_and_bounds():
+    assert {n: v.actions.size for n, v in VARIANTS.items()} == SIZES
+    space = VARIANTS["jpos-dynRL"].actions
+    a = np.linspace(-3.0, 3.0, 2 * space.size).reshape(2, space.size)
+    parts = space.split(a)
+    assert set(parts) == {"footholds", "phase", "dynamics", "joints"}
+    assert not parts["footholds"].any() and not parts["phase"].any()  # absent parts are zero
+    assert parts["dynamics"].shape == (2, 6) and parts["joints"].shape == (2, 12)
+    assert np.abs(np.concatenate([parts["dynamics"], parts["joints"]], axis=1)).max() == 1.0  # clipped
+    np.testing.assert_array_equal(parts["dynamics"], np.clip(a[:, 0:6], -1, 1))
+    assert space.slices() == {"dynamics": slice(0, 6), "joints": slice(6, 18)}
+    with pytest.raises(ValueError, match="expected"):
+        space.split(np.zeros((2, 16)))
+    with pytest.raises(ValueError, match="not available"):
+        check_controller("jpos")
+
+
+def _run(variant: str, steps: int = 45, action=None):
+    env = ResidualFootstepEnv(EnvConfig(num_envs=2, seed=3, ranges=FLAT, variant=variant, fused_leg_loop=False))
+    act = torch.zeros(2, env.num_actions) if action is None else action
+    for _ in range(steps):
+        env.step(act)
+    return env
+
+
+def test_zero_action_is_the_nominal_controller():
+    """fpos-phase, phase and both dynRL variants with zero actions are vanilla-mpc, step for step."""
+    ref = _run("fpos-phase")
+    assert ref.ctl.rd is None
+    for name in ("phase", "fpos-phase-dynRL", "jpos-dynRL"):
+        env = _run(name)
+        np.testing.assert_allclose(env.sim.qpos, ref.sim.qpos, rtol=0, atol=1e-12, err_msg=name)
+    assert not np.allclose(_run("res-all").sim.qpos, ref.sim.qpos, atol=1e-9)  # res-all has the analytic RD
+
+
+def test_rl_dynamics_residual_reaches_the_mpc():
+    a = torch.zeros(2, 22)
+    a[:, 16:22] = torch.tensor([0.04, -0.08, 0.1, 0.02, -0.05, 0.05])
+    env = _run("fpos-phase-dynRL", steps=50, action=a)
+    walking = ~env.ctl._holding
+    assert walking.any(), "every env still settling: the test missed the MPC's residual"
+    want = np.r_[np.zeros(6), a[0, 16:22].numpy() * np.asarray(DYN_SCALE)]
+    np.testing.assert_allclose(env.ctl.f_res[walking], np.tile(want, (int(walking.sum()), 1)), rtol=1e-6)
+    assert not env.ctl.f_res[~walking].any()  # none while settling, as for the analytic residual
+    ref = _run("fpos-phase-dynRL", steps=50)
+    assert np.abs(env.ctl.u_w - ref.ctl.u_w).max() > 0.5  # the MPC's forces answer it (N)
+
+
+def test_joint_position_residuals_reach_the_leg_torques():
+    sim = BatchSim([WorldConfig()])
+    sim.reset()
+    ctl = make_controller("vanilla-mpc", 1)
+    st = RobotState.from_mujoco(sim.qpos, sim.qvel, sim.leg_bias)
+    ctl.reset(st)
+    twin = copy.deepcopy(ctl)
+    space = ActionSpace(footholds=False, phase=False, joints=True)
+    dq = np.linspace(-0.5, 0.5, 12)[None]
+    apply_action(twin, dq, space)
+    tau0, tau1 = ctl.step(st, np.zeros((1, 3))), twin.step(st, np.zeros((1, 3)))
+    np.testing.assert_allclose(tau1 - tau0, JOINT_KP * JOINT_SCALE * dq, atol=1e-9)
+
+
+@pytest.mark.parametrize("variant", ["phase", "fpos-phase-dynRL", "jpos-dynRL"])
+def test_smoke_training_of_each_variant_resumes_and_runs_as_its_controller(tmp_path, variant):
+    cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=1, ranges=FLAT, variant=variant),
+                      ppo=PPOConfig(num_steps_per_env=6, critic_warmup=0), iterations=1, workers=1,
+                      save_every=1, val_every=0)
+    out = str(tmp_path / "run")
+    train(cfg, out, progress=False)
+    train(replace(cfg, iterations=2), out, resume=True, progress=False)
+    ck = torch.load(os.path.join(out, "checkpoint.pt"), weights_only=True)
+    assert ck["iter"] == 1 and ck["actor_state_dict"]["mlp.4.weight"].shape[0] == SIZES[variant]
+    from resloco.experiments.episode import EpisodeConfig, run_episodes
+
+    res = run_episodes([EpisodeConfig(cmd=(0.3, 0.0, 0.0), duration=1.0)], controller=variant,
+                       policy=os.path.join(out, "checkpoint.pt"))
+    assert np.isfinite(res[0]["trace"]["qpos"]).all()
+    with pytest.raises(ValueError, match="needs a policy"):
+        make_controller(variant, 1, policy=str(tmp_path / "missing.pt"))
