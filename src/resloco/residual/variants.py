@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from resloco.residual.footstep import DP_SCALE, DPHI_SCALE
+from resloco.residual.footstep import DP_SCALE, DPHI_SCALE, scale_action
 
 DYN_SCALE = (5.0, 5.0, 5.0, 20.0, 20.0, 20.0)
 """Bounds of the RL dynamics residual: v̇ (m/s², world frame), then ω̇ (rad/s², body frame). The
@@ -127,8 +127,8 @@ def apply_action(ctl, a: np.ndarray, space: ActionSpace, dp_scale=DP_SCALE, dphi
     """Hand a learned variant's action (N, space.size) to the controller: footstep residuals, the RL
     dynamics residual (``ctl.rd``, an :class:`ActionResidual`) and joint-position residuals."""
     parts = space.split(a)
-    ctl.set_footstep_residual(parts["footholds"].reshape(-1, 4, 3) * np.asarray(dp_scale),
-                              parts["phase"] * dphi_scale)
+    ctl.set_footstep_residual(*scale_action(np.concatenate([parts["footholds"], parts["phase"]], axis=1),
+                                            dp_scale, dphi_scale))
     if space.dynamics:
         if not isinstance(ctl.rd, ActionResidual):
             raise ValueError("a dynamics action needs the controller's residual dynamics to be an ActionResidual")
