@@ -131,3 +131,61 @@ def test_table_three_command_holds_on_flat_ground():
     late = tr["t"] > 2.0
     assert abs(tr["v_h"][late, 1].mean()) < 0.1
     assert abs(tr["omega"][late, 2].mean() - 1.0) < 0.05
+
+
+@pytest.mark.parametrize("controller", ["vanilla-mpc", "res-dyn"])
+def test_episodes_on_the_compiled_and_the_numpy_leg_loop_agree(controller):
+    """run_episodes steps the same ClosedLoop as training: its compiled leg loop follows the numpy one
+    through settling, the ramp and the first trot steps (a floating-point order apart, not bitwise)."""
+    eps = [EpisodeConfig(cmd=(0.6, 0.2, 0.3), duration=1.0), EpisodeConfig(cmd=(-0.3, 0.0, -0.5), duration=0.6)]
+    fast = run_episodes(eps, controller=controller, leg_loop="compiled")
+    slow = run_episodes(eps, controller=controller, leg_loop="numpy")
+    for a, b in zip(fast, slow):
+        assert a["trace"]["t"].shape == b["trace"]["t"].shape
+        np.testing.assert_allclose(a["trace"]["p"], b["trace"]["p"], atol=1e-6)
+        assert a["summary"]["success"] and b["summary"]["success"]
+    assert len(fast[1]["trace"]["t"]) == 60  # the shorter episode stops at its own end (100 Hz samples)
+    assert np.linalg.norm(fast[0]["trace"]["p"][-1, :2] - fast[0]["trace"]["p"][0, :2]) > 0.1
+
+
+def test_closed_loop_falls_back_to_numpy_and_freezes_inactive_worlds():
+    from resloco.closed_loop import ClosedLoop
+    from resloco.controllers import make_controller
+    from resloco.sim.batch import BatchSim
+    from resloco.sim.world import WorldConfig
+
+    for estimator, leg_loop in (("kf", "compiled"), ("ground-truth", "compiled"), ("ground-truth", "numpy")):
+        sim = BatchSim([WorldConfig(), WorldConfig()])
+        sim.reset()
+        ctl = make_controller("res-dyn", 2)
+        loop = ClosedLoop(sim, ctl, estimator, leg_loop)
+        assert (loop.fused is None) == (estimator == "kf" or leg_loop == "numpy"), (estimator, leg_loop)
+        if estimator == "kf":
+            assert "state source" in loop.why_numpy
+        loop.reset()
+        cmd = np.tile([0.3, 0.0, 0.0], (2, 1))
+        frozen = sim.qpos[1].copy()
+        for _ in range(20):
+            loop.advance(loop.command(cmd, 0.5), active=np.array([True, False]))
+            loop.observe()
+        np.testing.assert_array_equal(sim.qpos[1], frozen)
+        assert sim.t[1] == 0.0 and abs(sim.t[0] - 0.2) < 1e-9
+    with pytest.raises(ValueError, match="leg loop 'fast' is not known; allowed: compiled, numpy"):
+        ClosedLoop(sim, ctl, "ground-truth", "fast")
+
+
+def test_one_exit_rule_heightfields_have_an_edge_flat_ground_does_not():
+    from resloco.closed_loop import EXIT_MARGIN, ClosedLoop
+    from resloco.controllers import make_controller
+    from resloco.sim.batch import BatchSim
+    from resloco.sim.terrain import TerrainConfig
+    from resloco.sim.world import WorldConfig
+
+    rough = TerrainConfig(kind="rough", size=3.0)
+    sim = BatchSim([WorldConfig(), WorldConfig(terrain=rough), WorldConfig(terrain=rough)])
+    sim.reset()
+    loop = ClosedLoop(sim, make_controller("vanilla-mpc", 3), "ground-truth", "numpy")
+    st = loop.reset()
+    st.p_w[:, 0] = [100.0, 3.0 - EXIT_MARGIN + 0.01, 3.0 - EXIT_MARGIN - 0.01]
+    _, _, off = loop.status(st)
+    np.testing.assert_array_equal(off, [False, True, False])

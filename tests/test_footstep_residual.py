@@ -121,7 +121,7 @@ def test_reward_terms_against_a_hand_computation():
     for _ in range(3):
         _, rew, done, _ = env.step(torch.zeros(2, 16))
     assert not done.any()
-    st = env._state()
+    st = env.loop.truth()
     ctl = env.ctl
     yaw = st.rpy[:, 2]
     c, s = np.cos(yaw), np.sin(yaw)
@@ -178,7 +178,7 @@ def test_drawn_mpc_weights_reach_the_mpc_of_that_episode():
     plain = ResidualFootstepEnv(EnvConfig(num_envs=2, seed=5, ranges=FLAT))
     np.testing.assert_allclose(plain.ctl.mpc.Q, np.tile(m.state_weights(), (2, 1)))
     # the weights change the forces the MPC plans: the same state with two weightings
-    st = env._state()
+    st = env.loop.truth()
     env.ctl.mpc.Q[1] = env.ctl.mpc.Q[0] * np.r_[np.full(3, 3.0), np.ones(9)]
     x = env.ctl.srb_state(st)
     x[:, 2] -= 0.03  # 3 cm low: the position weight decides how hard it pushes up

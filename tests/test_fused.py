@@ -18,7 +18,7 @@ def _pair(tmp_path, controller: ControllerConfig, episode_length: int = 1000):
                     dataset_dir=str(tmp_path / "a"))
     a = ResidualFootstepEnv(cfg)
     b = ResidualFootstepEnv(replace(cfg, fused_leg_loop=True, dataset_dir=str(tmp_path / "b")))
-    assert a._fused is None and b._fused is not None
+    assert a.loop.fused is None and b.loop.fused is not None
     # pushes that start and end between two MPC ticks, so the compiled loop has to stop for them
     pushes = [Push(0.0333, (60.0, -20.0, 0.0), 0.0417), Push(0.3805, (0.0, 50.0, 0.0), 0.0191)]
     for env in (a, b):
@@ -39,7 +39,7 @@ CONFIGS = {  # every ControllerConfig field the leg ticks read, and the footstep
     "per-tick-residuals": replace(_C, hold_foothold_residual=False, hold_phase_residual=False),
     "per-leg-phase": replace(_C, phase_residual="per_leg", phase_residual_in_planner=False),
     "blind-footholds": replace(_C, foothold_map=None),
-    "compiled-mpc": replace(_C, mpc=replace(_C.mpc, compiled=True)),
+    "numpy-mpc": replace(_C, mpc=replace(_C.mpc, compiled=False)),
 }
 
 
@@ -60,7 +60,7 @@ def test_fused_leg_loop_matches_numpy(tmp_path, name):
         np.testing.assert_allclose(b.sim.qvel, a.sim.qvel, rtol=0, atol=1e-7)
         np.testing.assert_allclose(b.ctl.last_tau, a.ctl.last_tau, rtol=0, atol=1e-6)
         np.testing.assert_allclose(b.ctl.rd.value(), a.ctl.rd.value(), rtol=0, atol=1e-6)
-        np.testing.assert_allclose(b._acc.y, a._acc.y, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(b.loop.est.acc.y, a.loop.est.acc.y, rtol=0, atol=1e-7)
         np.testing.assert_allclose(b.ctl.feet_w, a.ctl.feet_w, rtol=0, atol=1e-9)
         np.testing.assert_allclose(b.ctl.liftoff_w, a.ctl.liftoff_w, rtol=0, atol=1e-9)
         np.testing.assert_allclose(b.ctl.gait.phase, a.ctl.gait.phase, rtol=0, atol=1e-12)
@@ -74,7 +74,7 @@ def test_fused_leg_loop_matches_numpy(tmp_path, name):
     assert pushed and reset
     if controller.gait.name == "trot":
         assert swung, "the trot never lifted a foot: the test missed the swing path"
-    assert b._fused.timers[0] > 0 and b._fused.timers[1] > 0
+    assert b.loop.fused.timers[0] > 0 and b.loop.fused.timers[1] > 0
 
 
 def test_fused_leg_loop_refuses_what_it_does_not_cover(tmp_path):

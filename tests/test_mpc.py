@@ -90,7 +90,7 @@ def _brute_force_qp(mpc, x0, x_ref, feet, contact, f_res):
 def test_structured_condensing_matches_brute_force():
     rng = np.random.default_rng(0)
     mass, inertia, _ = go1.default_inertia()
-    mpc = ConvexMPC(1, mass, inertia, MPCConfig(warm_start=False))
+    mpc = ConvexMPC(1, mass, inertia, MPCConfig(warm_start=False, compiled=False))  # the numpy reference
     x0 = np.zeros((1, 12))
     x0[0, 2] = 0.28
     x0[0] += rng.normal(0, 0.05, 12)
@@ -158,7 +158,7 @@ def test_shifted_warm_start_gives_the_cold_solution_in_fewer_iterations():
         daqp.solve = counting
         try:
             cfg = ControllerConfig()
-            cfg = replace(cfg, mpc=replace(cfg.mpc, warm_start=warm, mu=0.15))
+            cfg = replace(cfg, mpc=replace(cfg.mpc, warm_start=warm, mu=0.15, compiled=False))
             sim = BatchSim([WorldConfig(pushes=(Push(0.6, (0.0, 40.0, 0.0), 0.4),))])
             sim.reset()
             ctl = Controller(1, cfg)
@@ -254,7 +254,7 @@ def test_compiled_mpc_gives_the_numpy_forces(randomised_weights):
     for name, cs in calls.items():
         for c in cs:
             patterns |= {c[3][n].tobytes() for n in range(3)}
-        ref, a = _replay(cs, MPCConfig(), weights)
+        ref, a = _replay(cs, MPCConfig(compiled=False), weights)
         got, b = _replay(cs, MPCConfig(compiled=True), weights)
         scale = np.abs(ref).max(axis=(2, 3), keepdims=True) + 1.0
         assert np.abs(got - ref).max() / scale.min() < 1e-9, name

@@ -153,17 +153,18 @@ def residual_cost(num_worlds: int = 100, seconds: float = 0.5) -> dict:
 
 
 def bench_control(num_worlds: int = 100, seconds: float = 1.0) -> dict:
-    wall1, taus1, ctl1, _ = _closed_loop(1, max(seconds, 2.0))
+    c0 = ControllerConfig()
+    reference = replace(c0, mpc=replace(c0.mpc, compiled=False))  # the numpy MPC, solver by solver
+    wall1, taus1, ctl1, _ = _closed_loop(1, max(seconds, 2.0), cfg=reference)
     st = ctl1.mpc.stats
     tick = np.asarray(st.build_s) + np.asarray(st.solve_s)
     with _Recorder(keep_every=max(1, num_worlds // 3)) as rec:
-        wallN, tausN, ctlN, snapshot = _closed_loop(num_worlds, seconds)
+        wallN, tausN, ctlN, snapshot = _closed_loop(num_worlds, seconds, cfg=reference)
     bareN = _bare(snapshot, tausN)
     stN = ctlN.mpc.stats
     tickN = np.asarray(stN.build_s) + np.asarray(stN.solve_s)
     solvers = _solver_comparison(rec.problems, float(np.median(stN.build_s) * 1e3))
 
-    c0 = ControllerConfig()
     compiled = replace(c0, mpc=replace(c0.mpc, compiled=True))
     _closed_loop(2, 0.05, cfg=compiled)  # compile the kernel outside the timing
     wallC, tausC, ctlC, snapC = _closed_loop(num_worlds, seconds, cfg=compiled)
@@ -211,7 +212,7 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
     c0 = ControllerConfig()
     fast_ctl = replace(c0, mpc=replace(c0.mpc, compiled=compiled_mpc))
     env_cfg = EnvConfig(num_envs=num_envs, seed=123, controller=fast_ctl)
-    slow_cfg = replace(env_cfg, controller=c0, fused_leg_loop=False)
+    slow_cfg = replace(env_cfg, controller=replace(c0, mpc=replace(c0.mpc, compiled=False)), fused_leg_loop=False)
     # bare physics of the same worlds in one process: the per-core rate
     env = ResidualFootstepEnv(env_cfg)
     worlds = [(w.model, w.data) for w in env.sim.worlds]

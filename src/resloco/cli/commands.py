@@ -34,8 +34,9 @@ def _world_from_args(a):
 
 
 def cmd_run(a) -> int:
+    from resloco.closed_loop import check_estimator
     from resloco.controllers import check_controller, check_rd
-    from resloco.experiments.episode import EpisodeConfig, check_estimator, run_episodes
+    from resloco.experiments.episode import EpisodeConfig, run_episodes
     from resloco.experiments.report import write_run
 
     check_controller(a.controller)
@@ -105,7 +106,7 @@ def cmd_experiment(a) -> int:
                               scenario=RobustnessScenario(payload_mass=a.payload, push_force=a.push_force),
                               variants=a.variants, push_forces=tuple(forces))
     elif a.name == "rd-compare":
-        from resloco.experiments.episode import check_estimator
+        from resloco.closed_loop import check_estimator
         from resloco.experiments.rd_compare import rd_compare_experiment
 
         check_estimator(a.estimator)
@@ -180,7 +181,7 @@ def cmd_train(a) -> int:
     from resloco.control.controller import ControllerConfig
 
     c0 = ControllerConfig()
-    ctl = replace(c0, mpc=replace(c0.mpc, compiled=True)) if a.compiled_mpc else c0
+    ctl = replace(c0, mpc=replace(c0.mpc, compiled=bool(a.compiled_mpc)))
     from resloco.residual.variants import check_variant
 
     check_variant(a.variant)

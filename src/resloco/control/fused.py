@@ -206,10 +206,11 @@ class FusedLegLoop:
         self._worlds = list(worlds)
         return self._addr
 
-    def run(self, n_ticks: int, first_bare: bool = False) -> None:
-        """``n_ticks`` physics steps of every world, each after a leg tick (controller) except, with
-        ``first_bare``, the first: that one applies the torques of the controller tick that just ran (in
-        numpy, with the MPC) and stands for its ``sim.step``. None of the leg ticks may be an MPC tick."""
+    def run(self, n_ticks: int, first_bare: bool = False, active: np.ndarray | None = None) -> None:
+        """``n_ticks`` physics steps of every world (of those in ``active`` (N,) bool, if given), each
+        after a leg tick (controller) except, with ``first_bare``, the first: that one applies the torques
+        of the controller tick that just ran (in numpy, with the MPC) and stands for its ``sim.step``.
+        None of the leg ticks may be an MPC tick."""
         ctl, sim, gait = self.ctl, self.sim, self.ctl.gait
         dec = ctl.cfg.decimation
         n_ctl = n_ticks - int(first_bare)
@@ -220,8 +221,8 @@ class FusedLegLoop:
         N = sim.num_envs
         addr = self._addresses()
         next_event = np.array([w.next_event for w in sim.worlds])
-        worlds = np.arange(N, dtype=np.int64)
-        todo = np.full(N, n_ticks, dtype=np.int64)
+        worlds = np.arange(N, dtype=np.int64) if active is None else np.flatnonzero(active).astype(np.int64)
+        todo = np.full(worlds.size, n_ticks, dtype=np.int64)
         # arrays the numpy code rebinds every tick: take fresh copies, which the compiled loop writes into
         # (a copy also leaves any outside reference to the old array as numpy would)
         gait.phase = np.array(gait.phase, dtype=float)
@@ -250,8 +251,8 @@ class FusedLegLoop:
             rd_args = self._no_rd
         acc = self.acc
         acc_y, acc_a = (acc.lp.y, acc.lp.a) if acc is not None else self._no_acc
-        done = np.zeros(N, dtype=np.int64)
-        bare = np.full(N, bool(first_bare))
+        done = np.zeros(worlds.size, dtype=np.int64)
+        bare = np.full(worlds.size, bool(first_bare))
         if first_bare:
             sim.tau[:] = ctl.last_tau
         while worlds.size:

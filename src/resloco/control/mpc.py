@@ -60,10 +60,11 @@ class MPCConfig:
     warm_start: bool = True
     """Start daqp from the previous solution's multipliers, shifted by one stage (the horizon recedes by
     exactly one step per call), so a changed contact pattern still gets a warm start."""
-    compiled: bool = False
+    compiled: bool = True
     """Assemble and solve every world's QP in one compiled call (:mod:`resloco.control.mpc_kernel`,
-    daqp's C solver called directly) instead of the Python loop over worlds; daqp only. The same
-    problems and solver: forces equal to the loop's to rounding (``tests/test_mpc.py``)."""
+    daqp's C solver called directly) instead of the Python loop over worlds. The same problems and
+    solver: forces equal to the loop's to rounding (``tests/test_mpc.py``). daqp only: the other solvers
+    always run the loop, which also stays the reference (False)."""
 
     def __post_init__(self):
         qp.check_solver(self.solver)
@@ -308,7 +309,7 @@ class ConvexMPC:
         E = np.matmul(self.Ct[None], e[:, None])  # (N, 4, H, 12): E_t = C_tᵀ e
         f_full = 2.0 * np.matmul(E, QM).sum(axis=1)
         f_full = f_full.reshape(N, 12 * H)
-        if cfg.compiled:
+        if cfg.compiled and cfg.solver == "daqp":
             return self._solve_compiled(P, f_full, contact, t0)
         HF = np.matmul(self.S2[None], P.reshape(N, 16, 144))  # (N, H·H, 144)
         build_s = (time.perf_counter() - t0) / N

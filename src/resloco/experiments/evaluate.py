@@ -11,8 +11,9 @@ import os
 
 import numpy as np
 
+from resloco.closed_loop import check_estimator
 from resloco.controllers import check_controller, check_rd
-from resloco.experiments.episode import EpisodeConfig, check_estimator, run_episodes
+from resloco.experiments.episode import EpisodeConfig, run_episodes
 from resloco.files import write_json, write_report
 from resloco.parallel import Backend
 from resloco.planning.gait import GaitConfig

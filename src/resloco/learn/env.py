@@ -25,8 +25,9 @@ period 0.01 s so that a second of perfect walking earns w_lin + w_ang + r_alive:
 v in the yaw-aligned frame, W the MPC's state weights normalised to unit mean (x and y position and
 yaw excluded: their error shows in the velocity), x* the MPC's reference at the first step.
 Failure: the fall test of the evaluation (trunk / hip / thigh contact, |roll| or |pitch| > 1 rad, trunk
-below half the nominal height). Time-outs (episode length, or leaving the terrain) are reported in
-``extras["time_outs"]`` so PPO bootstraps them.
+below half the nominal height), and leaving a heightfield terrain, both by
+:meth:`resloco.closed_loop.ClosedLoop.status`, the rules of the evaluation. Time-outs (episode length, or
+leaving the terrain) are reported in ``extras["time_outs"]`` so PPO bootstraps them.
 """
 
 from __future__ import annotations
@@ -38,11 +39,12 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from resloco.closed_loop import ClosedLoop
 from resloco.control.controller import ControllerConfig
 from resloco.control.state import RobotState
 from resloco.controllers import make_controller
 from resloco.planning.footstep import yaw_rotation
-from resloco.residual.learned import AccelerometerFilter, build_frame
+from resloco.residual.learned import build_frame
 from resloco.sim.batch import BatchSim
 from resloco.sim.randomize import (
     PAYLOAD_SEED_OFFSET,
@@ -62,7 +64,6 @@ try:
 except ImportError:  # pragma: no cover - the package is a declared dependency
     VecEnv = object  # type: ignore
 
-from resloco.control.fused import FusedLegLoop, unsupported
 from resloco.learn.dataset import DatasetWriter
 from resloco.residual.footstep import (  # noqa: F401 - NUM_ACTIONS re-exported: res-all's action size
     DP_SCALE,
@@ -107,7 +108,8 @@ class EnvConfig:
     """Seconds over which a freshly sampled command ramps in from zero (a joystick, not a step), after
     the controller's settling time."""
     terrain_size: float = 6.0
-    """Half-extent of each world's terrain (m); leaving it ends the episode as a time-out."""
+    """Half-extent of each world's terrain (m); coming within ``closed_loop.EXIT_MARGIN`` of a heightfield's
+    edge ends the episode as a time-out (flat ground is unbounded)."""
     rebuild_every: int = 5
     """Rebuild a world with a fresh terrain every this many of its resets (terrain is compiled in)."""
     max_pushes: int = Disturbances.max_pushes
@@ -191,16 +193,13 @@ class ResidualFootstepEnv(VecEnv):
         if cfg.dataset_dir is not None:
             self.dataset = DatasetWriter(cfg.dataset_dir, cfg.writer_id, cfg.dataset_chunk, cfg.dataset_max_samples)
         self._f_prev = np.zeros((N, 12))
-        self._acc = AccelerometerFilter(N, self.sim.dt) if self.dataset is not None else None
-        self._fused = None
-        if cfg.fused_leg_loop:
-            why = unsupported(self.ctl)
-            if why is None:
-                self._fused = FusedLegLoop(self.ctl, self.sim, self._acc)
-            else:
-                import warnings
+        self.loop = ClosedLoop(self.sim, self.ctl, "ground-truth", "compiled" if cfg.fused_leg_loop else "numpy",
+                               accelerometer=self.dataset is not None)
+        if cfg.fused_leg_loop and self.loop.fused is None:
+            import warnings
 
-                warnings.warn(f"compiled leg loop not used ({why}); the numpy loop runs instead", stacklevel=2)
+            warnings.warn(f"compiled leg loop not used ({self.loop.why_numpy}); the numpy loop runs instead",
+                          stacklevel=2)
         self.timing = {"steps": 0, "step_s": 0.0, "physics_s": 0.0, "controller_s": 0.0, "reset_s": 0.0,
                        "policy_s": 0.0}
         """Accumulated wall time of :meth:`step` and its parts (the MPC's own share is in
@@ -265,10 +264,7 @@ class ResidualFootstepEnv(VecEnv):
         rpy = [tuple(self._params[i].init_rpy) for i in range(self.num_envs)]
         dz = [float(self._params[i].init_dz) for i in range(self.num_envs)]
         self.sim.reset(idx, rpy=rpy, dz=dz)
-        if self._acc is not None:
-            self._acc.reset(self.sim.imu[:, 0:3], mask)
-        st = self._state()
-        self.ctl.reset(st, mask)
+        self.loop.reset(mask)
         self.obs_builder.reset(self.sim.qpos[:, 7:], self.sim.qvel[:, 6:], mask)
         self.tau[mask] = 0.0
         self._f_prev[mask] = 0.0
@@ -276,10 +272,6 @@ class ResidualFootstepEnv(VecEnv):
         self._compute_obs()
 
     # -------------------------------------------------------------- VecEnv API
-    def _state(self) -> RobotState:
-        s = self.sim
-        return RobotState.from_mujoco(s.qpos, s.qvel, s.leg_bias)
-
     def get_observations(self) -> TensorDict:
         return obs_dict(self.obs.copy())
 
@@ -290,35 +282,18 @@ class ResidualFootstepEnv(VecEnv):
         cmd = self.cmd_now = self._command()
         clock = time.perf_counter
         t_start = clock()
-        t_ctl = t_sim = 0.0
-        for _ in range(self.decimation):
-            t0 = clock()
-            tau = self.ctl.step(self._state(), cmd)
-            t1 = clock()
-            if self._fused is not None:  # this tick's physics and the leg ticks up to the next MPC tick
-                before = self._fused.timers.copy()
-                self._fused.run(self.decimation, first_bare=True)
-                t_ctl += t1 - t0 + self._fused.timers[0] - before[0]
-                t_sim += self._fused.timers[1] - before[1]
-                tau = self.ctl.last_tau
-                break
-            self.sim.step(tau)
-            if self._acc is not None:
-                self._acc.update(self.sim.imu[:, 0:3])
-            t_ctl += t1 - t0
-            t_sim += clock() - t1
-        self.tau = tau
-        st = self._state()
+        before = dict(self.loop.timing)
+        self.tau = tau = self.loop.advance(cmd)
+        st = self.loop.observe()
         f_hat = self.ctl.rd.value() if self.ctl.rd is not None else np.zeros((N, 12))
         if self.dataset is not None:
             k = slice(None, None, self.cfg.dataset_env_stride)
-            st.acc_b = self._acc.y.copy()
             o_rd = build_frame(st, tau, self._f_prev)
             # episode id unique across workers and resumed runs: (env seed, env index, episode count)
             ep = ((self.cfg.seed % 1_000_000) * 10**6 + np.arange(N)) * 10**6 + self._episode_count
             self.dataset.add(o_rd[k], f_hat[k], ep[k], self.episode_length_buf.numpy()[k])
         self._f_prev = f_hat
-        failed, out = self._failed(st)
+        failed, _, out = self.loop.status(st)
         self.episode_length_buf += 1
         timeout = (self.episode_length_buf.numpy() >= self.max_episode_length) | (out & ~failed)
         reward = self._reward(st, failed)
@@ -333,8 +308,8 @@ class ResidualFootstepEnv(VecEnv):
             self._compute_obs()
         tm = self.timing
         tm["steps"] += 1
-        tm["physics_s"] += t_sim
-        tm["controller_s"] += t_ctl
+        tm["physics_s"] += self.loop.timing["physics_s"] - before["physics_s"]
+        tm["controller_s"] += self.loop.timing["controller_s"] - before["controller_s"]
         tm["reset_s"] += clock() - t_reset if done.any() else 0.0
         tm["step_s"] += clock() - t_start
         return (self.get_observations(), torch.from_numpy(reward.astype(np.float32)),
@@ -346,12 +321,7 @@ class ResidualFootstepEnv(VecEnv):
         Shape: (N, 3)."""
         if self.cfg.cmd_ramp <= 0:
             return self.cmd
-        return self.cmd * np.clip(self.ctl.walk_time / self.cfg.cmd_ramp, 0.0, 1.0)[:, None]
-
-    def _failed(self, st: RobotState):
-        fallen, _ = self.sim.fallen(st.p_w, st.rpy)
-        out = np.abs(st.p_w[:, :2]).max(axis=1) > self.cfg.terrain_size - 0.5
-        return fallen, out
+        return self.loop.command(self.cmd, self.cfg.cmd_ramp)
 
     def _reward(self, st: RobotState, failed: np.ndarray) -> np.ndarray:
         x, x_ref = self.ctl.x, self.ctl.x_ref
@@ -375,7 +345,7 @@ class ResidualFootstepEnv(VecEnv):
         return {**self.timing, "mpc_s": st.call_s, "qp_solver_s": st.solver_s}
 
     def _compute_obs(self) -> None:
-        st = self._state()
+        st = self.loop.state
         self.obs[:, :NUM_OBS] = self.obs_builder.build(self._command(), st, self.ctl, self.tau)
         self.obs[:, NUM_OBS:] = self._privileged(st)
 
