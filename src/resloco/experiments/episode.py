@@ -33,6 +33,7 @@ from resloco.residual.variants import apply_action
 from resloco.sim.batch import BatchSim
 from resloco.sim.world import WorldConfig
 
+
 @dataclass(frozen=True)
 class EpisodeConfig:
     world: WorldConfig = field(default_factory=WorldConfig)
