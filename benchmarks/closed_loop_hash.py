@@ -2,8 +2,8 @@
 
 20 training envs (seed 5), 150 env steps with seeded random actions of the initial policy's size; the
 SHA-1 of every step's qpos and MPC forces. Run it before and after a change: equal digests mean bitwise
-the same simulation. ``--leg-loop numpy`` hashes the batched numpy loop (the one the experiments run),
-``compiled`` the training env's default. From the repository root:
+the same simulation. ``--leg-loop numpy`` hashes the batched numpy loop (the reference),
+``compiled`` the default of every closed loop. From the repository root:
 
     python benchmarks/closed_loop_hash.py --leg-loop numpy
 """

@@ -7,7 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from resloco.cli import _floats, _positive, main
+from resloco.cli import UsageError, main, parse
+from resloco.cli.args import parse_floats
 from resloco.control.mpc import MPCConfig
 from resloco.sim.randomize import RandomizationRanges
 from resloco.sim.world import MAX_PUSH_FORCE, Push, WorldConfig
@@ -24,7 +25,7 @@ def _one_line(e: Exception) -> None:
 @given(texts, st.integers(1, 5))
 def test_number_lists_parse_or_fail_in_one_line(text, n):
     try:
-        vals = _floats(text, n, "--cmd")
+        vals = parse_floats(text, n, "--cmd")
     except ValueError as e:
         _one_line(e)
         assert "--cmd" in str(e)
@@ -32,16 +33,21 @@ def test_number_lists_parse_or_fail_in_one_line(text, n):
     assert len(vals) == n and all(math.isfinite(v) for v in vals)
 
 
-@settings(max_examples=300, deadline=None)
-@given(texts)
-def test_positive_numbers_parse_or_fail_in_one_line(text):
+@settings(max_examples=150, deadline=None)
+@given(st.sampled_from(["--duration", "--cmd", "--payload-pos", "--friction", "--push", "--ctl.mpc.w-p"]), texts)
+def test_command_lines_parse_or_fail_in_one_line(flag, text):
+    """Any value of a flag either parses into a valid config or raises one UsageError / ValueError line."""
     try:
-        v = _positive(text, "--duration")
-    except ValueError as e:
+        parse(["run", flag, text])
+    except (UsageError, ValueError) as e:
         _one_line(e)
-        assert "--duration" in str(e)
-        return
-    assert math.isfinite(v) and v > 0
+
+
+def test_comma_vectors_take_negative_numbers_and_pushes_repeat():
+    _, a = parse(["run", "--payload-pos", "-0.15,0,0.05", "--cmd", "-0.5,0.2,-1", "--push", "4,0,60,0,0.1",
+                  "--push", "5.5,-40,0,0,0.2"])
+    assert a.payload_pos == (-0.15, 0.0, 0.05) and a.cmd == (-0.5, 0.2, -1.0)
+    assert a.push == ((4.0, 0.0, 60.0, 0.0, 0.1), (5.5, -40.0, 0.0, 0.0, 0.2))
 
 
 @settings(max_examples=300, deadline=None)
@@ -83,8 +89,8 @@ def test_mpc_weights_validate_in_one_line(wp, wu):
 
 
 @pytest.mark.parametrize("argv", [
-    ["run", "--duration", "inf"], ["run", "--duration", "nan"], ["train", "--lr", "inf"],
-    ["train", "--gamma", "nan"], ["experiment", "robustness", "--push-force", "inf"],
+    ["run", "--duration", "inf"], ["run", "--duration", "nan"], ["train", "--ppo.learning-rate", "inf"],
+    ["train", "--ppo.gamma", "nan"], ["experiment", "robustness", "--push-force", "inf"],
     ["experiment", "robustness", "--payload", "nan"], ["soak", "--duration", "inf"],
 ])
 def test_non_finite_flags_exit_2_in_one_line(argv, capsys, tmp_path):

@@ -52,7 +52,7 @@ def test_res_dyn_run_plots_the_residual(tmp_path, capsys):
 @pytest.mark.parametrize(
     "argv, needle",
     [
-        (["run", "--t-stance", "0"], "--t-stance"),
+        (["run", "--ctl.gait.t-stance", "0"], "stance=0.0"),
         (["run", "--rd", "oracle"], "oracle"),
         (["run", "--controller", "res-dyn", "--rd", "learned", "--rd-checkpoint", "/nope.pt"], "/nope.pt"),
         (["fit-rd", "--dataset", "/no/such/dir"], "/no/such/dir"),
@@ -65,12 +65,17 @@ def test_res_dyn_run_plots_the_residual(tmp_path, capsys):
         (["experiment", "robustness", "--controllers", "res-all:magic"], "magic"),
         (["experiment", "robustness", "--push-sweep", "40,inf"], "inf"),
         (["experiment", "robustness", "--push-sweep", "40,-5"], "-5"),
-        (["train", "--critic-warmup", "-2"], "-2"),
-        (["train", "--lr-schedule", "cosine"], "cosine"),
-        (["train", "--curriculum-start", "1.5"], "1.5"),
-        (["train", "--gamma", "1.0"], "--gamma 1.0"),
-        (["train", "--steps-per-env", "0"], "--steps-per-env 0"),
-        (["train", "--leg-loop", "cuda"], "cuda"),
+        (["train", "--ppo.critic-warmup", "-2"], "critic_warmup=-2"),
+        (["train", "--ppo.schedule", "cosine"], "cosine"),
+        (["train", "--curriculum.start", "1.5"], "1.5"),
+        (["train", "--ppo.gamma", "1.0"], "gamma=1.0"),
+        (["train", "--ppo.num-steps-per-env", "0"], "num_steps_per_env=0"),
+        (["train", "--env.variant", "magic"], "magic"),
+        (["train", "--workers", "3", "--env.num-envs", "2"], "workers=3"),
+        (["train", "--resume"], "config.json"),
+        (["run", "--payload-pos", "-0.15,0"], "-0.15,0"),
+        (["bench", "gpu"], "gpu"),
+        (["frobnicate"], "frobnicate"),
     ],
 )
 def test_new_commands_reject_bad_input_in_one_line(argv, needle, capsys, tmp_path):
@@ -86,7 +91,7 @@ def test_new_commands_reject_bad_input_in_one_line(argv, needle, capsys, tmp_pat
     [
         (["run", "--friction", "inf"], "friction inf"),
         (["run", "--push", "1,1e9,0,0,0.1"], "push force"),
-        (["run", "--push", "1,nan,0,0,0.1"], "push force"),
+        (["run", "--push", "1,nan,0,0,0.1"], "1,nan,0,0,0.1"),
         (["run", "--controller", "res-all", "--policy", "{bad}"], "is not a resloco checkpoint"),
         (["run", "--controller", "res-all", "--policy", "{wrong}"], "'actor_state_dict'"),
         (["run", "--controller", "res-dyn", "--rd", "learned", "--rd-checkpoint", "{bad}"],
@@ -162,3 +167,41 @@ def test_demo_runs_end_to_end_in_quick_mode(tmp_path, capsys):
         assert f"| {name} |" in md
     assert (out / "fig3.png").stat().st_size > 0 and (out / "fig4.png").stat().st_size > 0
     assert "survived" in capsys.readouterr().out
+
+
+def test_resume_starts_from_the_saved_config_and_flags_change_it(tmp_path):
+    from dataclasses import replace
+
+    from resloco.cli import parse
+    from resloco.files import write_json
+    from resloco.learn.config import TrainConfig
+
+    c0 = TrainConfig()
+    saved = replace(c0, iterations=77, env=replace(c0.env, num_envs=7, w_lin=0.25),
+                    ppo=replace(c0.ppo, hidden_dims=(64, 32)))
+    write_json(str(tmp_path / "config.json"), {"train": saved, "git": None, "seed": 0})
+    _, a = parse(["train", "--out", str(tmp_path), "--resume"])
+    assert a.config == saved
+    _, b = parse(["train", "--out", str(tmp_path), "--resume", "--ppo.gamma", "0.99", "--iterations", "90"])
+    assert b.config == replace(saved, iterations=90, ppo=replace(saved.ppo, gamma=0.99))
+    _, fresh = parse(["train", "--out", str(tmp_path)])
+    assert fresh.config == TrainConfig()  # without --resume the saved run is not read
+
+
+def test_every_flag_shows_its_default(capsys):
+    import pytest as _pytest
+
+    from resloco.cli import main
+
+    for cmd in ("run", "train", "eval", "experiment", "fit-rd", "bench", "soak", "demo", "export"):
+        with _pytest.raises(SystemExit):
+            from resloco.cli import parse
+
+            parse([cmd, "--help"])
+        text = capsys.readouterr().out
+        flags = [ln for ln in text.splitlines() if ln.strip().strip("│").strip().startswith("--")
+                 and not ln.strip().strip("│").strip().startswith("--help")]
+        assert flags, cmd
+        assert "(default:" in text or "(required)" in text
+    assert main(["run", "--help"]) == 0
+    assert "--ctl.gait.t-stance" in capsys.readouterr().out  # nested configs are reachable

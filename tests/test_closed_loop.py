@@ -144,7 +144,10 @@ def test_episodes_on_the_compiled_and_the_numpy_leg_loop_agree(controller):
         assert a["trace"]["t"].shape == b["trace"]["t"].shape
         np.testing.assert_allclose(a["trace"]["p"], b["trace"]["p"], atol=1e-6)
         assert a["summary"]["success"] and b["summary"]["success"]
-    assert len(fast[1]["trace"]["t"]) == 60  # the shorter episode stops at its own end (100 Hz samples)
+    tr = fast[1]["trace"]
+    assert len(tr["t"]) == 100 and np.isclose(tr["t"][0], 0.01)  # 100 Hz samples over the batch's 1 s
+    after = tr["t"] > 0.6 + 1e-9  # the shorter episode ended at 0.6 s: its world is no longer stepped
+    assert np.ptp(tr["p"][after], axis=0).max() == 0.0 and np.ptp(tr["p"][~after], axis=0).max() > 0.01
     assert np.linalg.norm(fast[0]["trace"]["p"][-1, :2] - fast[0]["trace"]["p"][0, :2]) > 0.1
 
 

@@ -203,3 +203,38 @@ def test_soak_runs_every_controller_and_records_what_breaks(tmp_path):
     # a batch that raises is recorded, not raised
     bad = _soak_batch((("no-such-controller", "kf"), [0], [items[0][2]]))
     assert bad[0]["crash"].startswith("ValueError")
+
+
+def test_ood_quick_mode_writes_its_table_and_figure(tmp_path):
+    import json
+
+    from resloco.cli import main
+
+    out = tmp_path / "ood"
+    code = main(["experiment", "ood", "--quick", "--episodes", "2", "--controllers", "vanilla-mpc", "--jobs", "1",
+                 "--out", str(out)])
+    assert code == 0
+    res = json.loads((out / "ood.json").read_text())
+    assert set(res["cells"]) == {"0", "1.5", "3"} and res["legs"] == ["FR", "RR"]
+    assert all(len(c["vanilla-mpc"]["episodes"]) == 2 for c in res["cells"].values())
+    assert "| vanilla-mpc |" in (out / "ood.md").read_text() and (out / "fig6.png").stat().st_size > 0
+
+
+def test_leg_payloads_load_the_right_legs_and_pull_the_robot_towards_them():
+    """1.5 kg on each right thigh: the model is 3 kg heavier and, standing, the robot rolls to the right
+    (positive roll about x puts the right side down) by several degrees; without the load it stays level."""
+    from resloco.control.controller import ControllerConfig
+    from resloco.experiments.episode import EpisodeConfig, run_episodes
+    from resloco.planning.gait import GaitConfig
+    from resloco.sim.world import World, WorldConfig
+
+    loaded = WorldConfig(leg_payloads=(("FR", 1.5), ("RR", 1.5)))
+    assert abs(World(loaded).model.body_mass.sum() - World(WorldConfig()).model.body_mass.sum() - 3.0) < 1e-9
+    with pytest.raises(ValueError, match="leg payload"):
+        WorldConfig(leg_payloads=(("XX", 1.0),))
+    stand = ControllerConfig(gait=GaitConfig("stand"))
+    res = run_episodes([EpisodeConfig(world=WorldConfig(), cmd=(0, 0, 0), duration=1.5),
+                        EpisodeConfig(world=loaded, cmd=(0, 0, 0), duration=1.5)], ctrl_cfg=stand)
+    roll = [r["trace"]["rpy"][-50:, 0].mean() for r in res]
+    assert res[1]["summary"]["success"]
+    assert abs(roll[0]) < 0.01 and roll[1] > 0.04, roll

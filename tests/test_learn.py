@@ -35,7 +35,7 @@ def test_env_contract_shapes_dtypes_and_determinism():
 
 
 def test_time_out_is_not_a_failure_and_failure_is_not_a_time_out():
-    cfg = EnvConfig(num_envs=2, seed=0, episode_length=3, r_fail=-100.0,  # resloco train --fall-penalty
+    cfg = EnvConfig(num_envs=2, seed=0, episode_length=3, r_fail=-100.0,  # resloco train --env.r-fail
                     ranges=replace(FLAT, cmd_vel=((0, 0), (0, 0), (0, 0)), init_rpy_deg=((0, 0),) * 3))
     env = ResidualFootstepEnv(cfg)
     # env 1: turn the robot upside down, so it fails at the next check
@@ -412,8 +412,8 @@ def test_a_killed_training_resumes_from_its_last_checkpoint(tmp_path):
     import time
 
     out = tmp_path / "run"
-    args = [sys.executable, "-m", "resloco.cli", "train", "--out", str(out), "--num-envs", "2", "--workers", "1",
-            "--steps-per-env", "8", "--save-every", "2", "--val-every", "0", "--critic-warmup", "1"]
+    args = [sys.executable, "-m", "resloco.cli", "train", "--out", str(out), "--env.num-envs", "2", "--workers", "1",
+            "--ppo.num-steps-per-env", "8", "--save-every", "2", "--val-every", "0", "--ppo.critic-warmup", "1"]
     proc = subprocess.Popen([*args, "--iterations", "400"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         t0 = time.time()

@@ -30,7 +30,8 @@ from resloco.control import qp
 from resloco.control.controller import Controller, ControllerConfig
 from resloco.control.state import RobotState
 from resloco.controllers import make_controller
-from resloco.learn.env import EnvConfig, ResidualFootstepEnv
+from resloco.learn.config import EnvConfig
+from resloco.learn.env import ResidualFootstepEnv
 from resloco.learn.train import PPOConfig, TrainConfig, train
 from resloco.learn.workers import worker_configs
 from resloco.parallel import Backend

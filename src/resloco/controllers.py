@@ -44,7 +44,7 @@ residual beside it."""
 
 LEARNED_BASELINES = tuple(n for n in VARIANTS if n != "res-all")
 """The paper's learned baselines (:mod:`resloco.residual.variants`): controllers that need a policy
-trained with ``resloco train --variant NAME`` (``--policy``, or the shipped ``checkpoints/NAME``)."""
+trained with ``resloco train --env.variant NAME`` (``--policy``, or the shipped ``checkpoints/NAME``)."""
 
 
 def default_policy(name: str) -> str:
@@ -88,7 +88,7 @@ def make_controller(name: str, num_envs: int, cfg: ControllerConfig = Controller
         path = policy or default_policy(name)
         if not Path(path).exists():
             raise ValueError(f"controller {name!r} needs a policy: {path!r} does not exist; train one with "
-                             f"`resloco train --variant {name}` or pass --policy")
+                             f"`resloco train --env.variant {name}` or pass --policy")
         ctl.action_space = v.actions
         ctl.footstep_policy = PolicyFootstepResidual(path, num_envs, expected=v.actions.size)
         ctl.rd = ActionResidual(num_envs) if v.rd == "action" else None

@@ -81,3 +81,44 @@ def write_csv_rows(path: str, rows: list[dict]) -> None:
 
     if rows:
         atomic_write(path, w)
+
+
+def from_jsonable(cls, data):
+    """The value of type ``cls`` (a dataclass, tuple, optional, list or plain type, as annotated) that
+    :func:`write_json` wrote as ``data``: the inverse of its JSON form, for loading configs back. Keys
+    that ``cls`` no longer has are ignored; fields missing from ``data`` keep their defaults."""
+    import types
+    import typing
+
+    origin, args = typing.get_origin(cls), typing.get_args(cls)
+    if data is None:
+        return None
+    if dataclasses.is_dataclass(cls):
+        hints = typing.get_type_hints(cls)
+        kw = {f.name: from_jsonable(hints[f.name], data[f.name]) for f in dataclasses.fields(cls)
+              if f.init and f.name in data}
+        return cls(**kw)
+    if origin in (typing.Union, types.UnionType):
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return from_jsonable(a, data)
+            except (TypeError, ValueError, KeyError):
+                continue
+        raise ValueError(f"{data!r} matches none of {cls}")
+    if origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(from_jsonable(args[0], v) for v in data)
+        if args:
+            return tuple(from_jsonable(a, v) for a, v in zip(args, data))
+        return tuple(data)
+    if origin is list:
+        return [from_jsonable(args[0], v) for v in data] if args else list(data)
+    if origin is typing.Literal:
+        return data
+    if cls is float and isinstance(data, (int, float)):
+        return float(data)
+    if isinstance(cls, type) and not isinstance(data, cls):
+        raise TypeError(f"{data!r} is not a {cls.__name__}")
+    return data

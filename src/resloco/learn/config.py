@@ -1,5 +1,6 @@
-"""The training configuration of ``resloco train``: PPO (Table IV and the recipe of ``docs/training.md``),
-the curriculum, and the run."""
+"""The training configuration of ``resloco train``: the training env (:class:`EnvConfig`), PPO (Table IV
+and the recipe of ``docs/training.md``), the curriculum, and the run. Plain dataclasses without torch, so
+the command line is generated from them cheaply."""
 
 from __future__ import annotations
 
@@ -7,8 +8,102 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from resloco.learn.env import EnvConfig
-from resloco.sim.randomize import DISTURBANCES
+from resloco.control.controller import ControllerConfig
+from resloco.residual.footstep import DP_SCALE, DPHI_SCALE
+from resloco.residual.variants import check_variant
+from resloco.sim.randomize import DISTURBANCES, Disturbances, RandomizationRanges, first_push_time
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    num_envs: int = 100
+    """Worlds simulated side by side (split over the workers)."""
+    seed: int = 0
+    """Seed of the episodes' draws (with the env index and the episode count)."""
+    episode_length: int = 1000
+    """Ticks per episode (10 s at 100 Hz)."""
+    ranges: RandomizationRanges = field(default_factory=lambda: RandomizationRanges(randomize_mpc_weights=True))
+    """Table I's ranges; the MPC weights are drawn per episode too (the paper's proposed model)."""
+    level: float = 1.0
+    """Curriculum level in [0, 1]: episodes are drawn from ``ranges.scaled(level)``; training moves it
+    (see ``CurriculumConfig``), evaluation keeps the full ranges."""
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    dp_scale: tuple[float, float, float] = DP_SCALE
+    """Foothold residual per unit action, x, y, z (m, yaw-aligned frame)."""
+    dphi_scale: float = DPHI_SCALE
+    """Phase residual per unit action (phase per 100 Hz tick)."""
+    w_lin: float = 1.0
+    """Weight of the planar-velocity tracking kernel exp(−‖v_xy − v*_xy‖²/σ_v) (per second)."""
+    w_ang: float = 0.5
+    """Weight of the yaw-rate tracking kernel exp(−(ω_z − ω*_z)²/σ_ω) (per second)."""
+    sigma_v: float = 0.25
+    """σ_v of the velocity kernel ((m/s)²): an error of 0.5 m/s earns e⁻¹ of the weight."""
+    sigma_w: float = 0.25
+    """σ_ω of the yaw-rate kernel ((rad/s)²)."""
+    r_alive: float = 0.5
+    """Reward for staying up (per second)."""
+    c_state: float = -0.1
+    """Weight of the paper's state term ‖W(x* − x)‖ (per second)."""
+    c_torque: float = -0.005
+    """Weight of the paper's torque term ‖τ‖ (per second, τ in N m)."""
+    r_fail: float = -2.0
+    """Reward of the step that ends in a failure (once, not scaled by the tick period)."""
+    cmd_ramp: float = 1.0
+    """Seconds over which a freshly sampled command ramps in from zero (a joystick, not a step), after
+    the controller's settling time."""
+    terrain_size: float = 6.0
+    """Half-extent of each world's terrain (m); coming within ``closed_loop.EXIT_MARGIN`` of a heightfield's
+    edge ends the episode as a time-out (flat ground is unbounded)."""
+    rebuild_every: int = 5
+    """Rebuild a world with a fresh terrain every this many of its resets (terrain is compiled in)."""
+    max_pushes: int = Disturbances.max_pushes
+    """Random pushes per episode, 0 to this many (an addition to Table I: the robustness experiments push
+    the robot, and the residual-dynamics dataset should contain pushes)."""
+    push_force: float = Disturbances.push_force
+    """Largest push (N, horizontal, random direction) at curriculum level 1; scaled by the level."""
+    push_duration: tuple[float, float] = Disturbances.push_duration
+    """Range of a push's duration (s)."""
+    payload_pos_range: tuple[float, float] = Disturbances.payload_pos_range
+    """Half-ranges (m) of the payload's x, y position in the trunk frame (z = 0.05), uniform, scaled by the
+    curriculum level; an addition to Table I, whose payload sits at the trunk centre: the robustness
+    scenario puts 6 kg on the head (x = 0.25), and π_RD cannot learn a pitch residual it never saw.
+    (0, 0) keeps the centre."""
+    dataset_dir: str | None = None
+    """Collect residual-dynamics samples (o_RD, f̂) here while training; None disables."""
+    dataset_max_samples: int | None = None
+    """Stop collecting after this many samples per writer (None: no limit)."""
+    dataset_env_stride: int = 1
+    """Record only every this-many-th env (whole episodes, so history windows stay consecutive)."""
+    dataset_chunk: int = 50_000
+    """Samples per on-disk chunk."""
+    writer_id: int = 0
+    """Dataset writer id (one per worker process)."""
+    fused_leg_loop: bool = True
+    """Run the nine leg-control ticks between two MPC ticks world by world in one compiled call
+    (:mod:`resloco.control.fused`): the same controller and physics, about 1.5x the throughput, equal to
+    the numpy path to ~1e-14 after an env step but not bitwise. False runs the batched numpy loop (the
+    reference)."""
+    variant: str = "res-all"
+    """The learned controller trained (:data:`resloco.residual.variants.VARIANTS`): its action space and
+    residual dynamics. The variants with a dynamics or joint action run the numpy leg loop."""
+
+    def __post_init__(self):
+        for name, ok, allowed in (("num_envs", self.num_envs >= 1, ">= 1"),
+                                  ("episode_length", self.episode_length >= 1, ">= 1"),
+                                  ("r_fail", self.r_fail <= 0, "<= 0 (the reward of a fall tick)"),
+                                  ("dataset_env_stride", self.dataset_env_stride >= 1, ">= 1"),
+                                  ("level", 0.0 <= self.level <= 1.0, "0 to 1")):
+            if not ok:
+                raise ValueError(f"env {name}={getattr(self, name)!r} is invalid; allowed: {allowed}")
+        check_variant(self.variant)
+        if self.dataset_dir is not None and check_variant(self.variant).rd != "analytic":
+            raise ValueError(f"env dataset_dir records the analytic residual; variant {self.variant} has none")
+
+    def first_push_time(self) -> float:
+        """Earliest start of a random push (s): half a second after settling and the command ramp."""
+        return first_push_time(self.controller.gait.settle_time, self.cmd_ramp)
+
+
 
 
 @dataclass(frozen=True)
@@ -50,11 +145,21 @@ class PPOConfig:
     """PPO iterations at the start in which only the critic learns (the actor stays the initial
     residual): with an untrained critic the advantages are noise."""
     last_layer_scale: float = 0.01
-    """The actor's output layer is initialised at this fraction of the default (see _small_last_layer)."""
+    """The actor's output layer is initialised at this fraction of the default
+    (``learn.heads.small_last_layer``)."""
 
     def __post_init__(self):
         if self.schedule not in ("fixed", "adaptive"):
             raise ValueError(f"PPO schedule {self.schedule!r} is not known; allowed: fixed, adaptive")
+        for name, ok, allowed in (("learning_rate", self.learning_rate > 0, "> 0"),
+                                  ("gamma", 0.0 < self.gamma < 1.0, "0 < gamma < 1"),
+                                  ("num_steps_per_env", self.num_steps_per_env >= 1, ">= 1"),
+                                  ("init_std", self.init_std > 0, "> 0"),
+                                  ("phase_init_std", self.phase_init_std is None or self.phase_init_std > 0, "> 0"),
+                                  ("phase_init_bias", -1.0 <= self.phase_init_bias <= 1.0, "-1 to 1"),
+                                  ("critic_warmup", self.critic_warmup >= 0, ">= 0")):
+            if not ok:
+                raise ValueError(f"PPO {name}={getattr(self, name)!r} is invalid; allowed: {allowed}")
 
     def rsl_rl(self) -> dict:
         model = {"class_name": "MLPModel", "hidden_dims": list(self.hidden_dims), "activation": self.activation,
@@ -147,6 +252,11 @@ class TrainConfig:
                                   ("val_duration", self.val_duration > 0, "> 0")):
             if not ok:
                 raise ValueError(f"train {name}={getattr(self, name)!r} is invalid; allowed: {allowed}")
+        for name, lo in (("iterations", 1), ("workers", 1), ("save_every", 1)):
+            if getattr(self, name) < lo:
+                raise ValueError(f"train {name}={getattr(self, name)!r} is invalid; allowed: >= {lo}")
+        if self.workers > self.env.num_envs:
+            raise ValueError(f"train workers={self.workers} must not exceed env.num_envs={self.env.num_envs}")
         if self.rollout not in ROLLOUTS:
             raise ValueError(f"train rollout={self.rollout!r} is not known; allowed: {', '.join(ROLLOUTS)}")
         if self.val_disturbances not in DISTURBANCES:

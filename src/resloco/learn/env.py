@@ -33,28 +33,25 @@ leaving the terrain) are reported in ``extras["time_outs"]`` so PPO bootstraps t
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import replace
 
 import numpy as np
 import torch
 from tensordict import TensorDict
 
 from resloco.closed_loop import ClosedLoop
-from resloco.control.controller import ControllerConfig
 from resloco.control.state import RobotState
 from resloco.controllers import make_controller
+from resloco.learn.config import EnvConfig
 from resloco.planning.footstep import yaw_rotation
 from resloco.residual.learned import build_frame
 from resloco.sim.batch import BatchSim
 from resloco.sim.randomize import (
     PAYLOAD_SEED_OFFSET,
     PUSH_SEED_OFFSET,
-    Disturbances,
-    RandomizationRanges,
     draw_payload_pos,
     draw_pushes,
     episode_rng,
-    first_push_time,
     sample_episode,
 )
 from resloco.sim.world import World, WorldConfig
@@ -66,87 +63,11 @@ except ImportError:  # pragma: no cover - the package is a declared dependency
 
 from resloco.learn.dataset import DatasetWriter
 from resloco.residual.footstep import (  # noqa: F401 - NUM_ACTIONS re-exported: res-all's action size
-    DP_SCALE,
-    DPHI_SCALE,
     NUM_ACTIONS,
     NUM_OBS,
     ObservationBuilder,
 )
 from resloco.residual.variants import ActionResidual, apply_action, check_variant
-
-
-@dataclass(frozen=True)
-class EnvConfig:
-    num_envs: int = 100
-    seed: int = 0
-    episode_length: int = 1000
-    """Ticks per episode (10 s at 100 Hz)."""
-    ranges: RandomizationRanges = field(default_factory=RandomizationRanges)
-    level: float = 1.0
-    """Curriculum level in [0, 1]: episodes are drawn from ``ranges.scaled(level)``; training moves it
-    (see ``CurriculumConfig``), evaluation keeps the full ranges."""
-    controller: ControllerConfig = field(default_factory=ControllerConfig)
-    dp_scale: tuple[float, float, float] = DP_SCALE
-    dphi_scale: float = DPHI_SCALE
-    w_lin: float = 1.0
-    """Weight of the planar-velocity tracking kernel exp(−‖v_xy − v*_xy‖²/σ_v) (per second)."""
-    w_ang: float = 0.5
-    """Weight of the yaw-rate tracking kernel exp(−(ω_z − ω*_z)²/σ_ω) (per second)."""
-    sigma_v: float = 0.25
-    """σ_v of the velocity kernel ((m/s)²): an error of 0.5 m/s earns e⁻¹ of the weight."""
-    sigma_w: float = 0.25
-    """σ_ω of the yaw-rate kernel ((rad/s)²)."""
-    r_alive: float = 0.5
-    """Reward for staying up (per second)."""
-    c_state: float = -0.1
-    """Weight of the paper's state term ‖W(x* − x)‖ (per second)."""
-    c_torque: float = -0.005
-    """Weight of the paper's torque term ‖τ‖ (per second, τ in N m)."""
-    r_fail: float = -2.0
-    """Reward of the step that ends in a failure (once, not scaled by the tick period)."""
-    cmd_ramp: float = 1.0
-    """Seconds over which a freshly sampled command ramps in from zero (a joystick, not a step), after
-    the controller's settling time."""
-    terrain_size: float = 6.0
-    """Half-extent of each world's terrain (m); coming within ``closed_loop.EXIT_MARGIN`` of a heightfield's
-    edge ends the episode as a time-out (flat ground is unbounded)."""
-    rebuild_every: int = 5
-    """Rebuild a world with a fresh terrain every this many of its resets (terrain is compiled in)."""
-    max_pushes: int = Disturbances.max_pushes
-    """Random pushes per episode, 0 to this many (an addition to Table I: the robustness experiments push
-    the robot, and the residual-dynamics dataset should contain pushes)."""
-    push_force: float = Disturbances.push_force
-    """Largest push (N, horizontal, random direction) at curriculum level 1; scaled by the level."""
-    push_duration: tuple[float, float] = Disturbances.push_duration
-    """Range of a push's duration (s)."""
-    payload_pos_range: tuple[float, float] = Disturbances.payload_pos_range
-    """Half-ranges (m) of the payload's x, y position in the trunk frame (z = 0.05), uniform, scaled by the
-    curriculum level; an addition to Table I, whose payload sits at the trunk centre: the robustness
-    scenario puts 6 kg on the head (x = 0.25), and π_RD cannot learn a pitch residual it never saw.
-    (0, 0) keeps the centre."""
-    dataset_dir: str | None = None
-    """Collect residual-dynamics samples (o_RD, f̂) here while training; None disables."""
-    dataset_max_samples: int | None = None
-    """Stop collecting after this many samples per writer (None: no limit)."""
-    dataset_env_stride: int = 1
-    """Record only every this-many-th env (whole episodes, so history windows stay consecutive)."""
-    dataset_chunk: int = 50_000
-    """Samples per on-disk chunk."""
-    writer_id: int = 0
-    """Dataset writer id (one per worker process)."""
-    fused_leg_loop: bool = True
-    """Run the nine leg-control ticks between two MPC ticks world by world in one compiled call
-    (:mod:`resloco.control.fused`): the same controller and physics, about 1.5x the throughput, equal to
-    the numpy path to ~1e-14 after an env step but not bitwise. False keeps the batched numpy loop (the shipped
-    checkpoint's training ran on it)."""
-    variant: str = "res-all"
-    """The learned controller trained (:data:`resloco.residual.variants.VARIANTS`): its action space and
-    residual dynamics. The variants with a dynamics or joint action run the numpy leg loop."""
-
-    def first_push_time(self) -> float:
-        """Earliest start of a random push (s): half a second after settling and the command ramp."""
-        return first_push_time(self.controller.gait.settle_time, self.cmd_ramp)
-
 
 NUM_PRIVILEGED = 52
 """Size of the critic's privileged observation (:meth:`ResidualFootstepEnv._privileged`)."""
@@ -236,8 +157,6 @@ class ResidualFootstepEnv(VecEnv):
         self.level = float(level)
 
     def _world_config(self, p, i: int) -> WorldConfig:
-        from dataclasses import replace
-
         terrain = replace(p.terrain, size=self.cfg.terrain_size)
         return WorldConfig(terrain=terrain, friction=p.friction, payload_mass=p.payload_mass,
                            payload_pos=self._payload_pos[i], com_offset=tuple(p.com_offset))

@@ -20,6 +20,7 @@ from resloco.files import atomic_write, git_revision, write_json
 from resloco.learn.config import ROLLOUTS, CurriculumConfig, PPOConfig, TrainConfig  # noqa: F401 - re-exported
 from resloco.learn.curves import load_config, plot_curve, read_curve, write_curve
 from resloco.learn.env import ResidualFootstepEnv, obs_dict
+from resloco.learn.heads import last_linear, set_phase_std, shift_phase_bias, small_last_layer
 from resloco.learn.workers import ParallelEnv, collect, cpu_since
 from resloco.residual.variants import ActionSpace, check_variant
 
@@ -147,20 +148,20 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
                 g["lr"] = cfg.ppo.learning_rate
             runner.alg.learning_rate = cfg.ppo.learning_rate
         if phase_std is not None:
-            _set_phase_std(runner.alg.actor, phase_std, phase)
+            set_phase_std(runner.alg.actor, phase_std, phase)
         if reset_head:
-            _last_linear(runner.alg.actor).reset_parameters()
-            _small_last_layer(runner.alg.actor, cfg.ppo.last_layer_scale)
+            last_linear(runner.alg.actor).reset_parameters()
+            small_last_layer(runner.alg.actor, cfg.ppo.last_layer_scale)
         if phase_shift:
-            _shift_phase_bias(runner.alg.actor, phase_shift, phase)
+            shift_phase_bias(runner.alg.actor, phase_shift, phase)
     else:
-        _small_last_layer(runner.alg.actor, cfg.ppo.last_layer_scale)
+        small_last_layer(runner.alg.actor, cfg.ppo.last_layer_scale)
         if cfg.ppo.phase_init_std is not None:
-            _set_phase_std(runner.alg.actor, cfg.ppo.phase_init_std, phase)
+            set_phase_std(runner.alg.actor, cfg.ppo.phase_init_std, phase)
         if cfg.ppo.phase_init_bias:
-            _shift_phase_bias(runner.alg.actor, cfg.ppo.phase_init_bias, phase)
+            shift_phase_bias(runner.alg.actor, cfg.ppo.phase_init_bias, phase)
     if freeze_hidden:
-        last = _last_linear(runner.alg.actor)
+        last = last_linear(runner.alg.actor)
         for m in runner.alg.actor.mlp.modules():
             if isinstance(m, torch.nn.Linear) and m is not last:
                 m.requires_grad_(False)
@@ -251,41 +252,6 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
         if writer is not None:
             writer.close()
     return {"iterations": cfg.iterations, "wall_s": time.time() - t0, "curve": curve_path, "checkpoint": ckpt}
-
-
-def _last_linear(actor) -> torch.nn.Linear:
-    """The actor's output layer."""
-    return [m for m in actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
-
-
-def _small_last_layer(actor, scale: float) -> None:
-    """Shrink the actor's output layer so the initial residuals are ~0: a residual policy should start
-    as the nominal controller. With the default initialisation the random mean residuals alone made the
-    robot fall within ~2 s even on the easiest curriculum level."""
-    last = _last_linear(actor)
-    with torch.no_grad():
-        last.weight.mul_(scale)
-        last.bias.zero_()
-
-
-def _shift_phase_bias(actor, shift: float, phase: slice | None = PHASE) -> None:
-    """Add ``shift`` to the mean of the phase actions (their output-layer biases; none: nothing)."""
-    if phase is None:
-        return
-    with torch.no_grad():
-        _last_linear(actor).bias[phase] += shift
-
-
-def _set_phase_std(actor, std: float, phase: slice | None = PHASE) -> None:
-    """Set the action noise of the phase actions (none: nothing)."""
-    if phase is None:
-        return
-    d = actor.distribution
-    with torch.no_grad():
-        if hasattr(d, "std_param"):
-            d.std_param[phase] = std
-        else:
-            d.log_std_param[phase] = float(np.log(std))
 
 
 def _previous_gamma(out: str) -> float | None:

@@ -23,7 +23,8 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from resloco.learn.env import EnvConfig, ResidualFootstepEnv, obs_dict
+from resloco.learn.config import EnvConfig
+from resloco.learn.env import ResidualFootstepEnv, obs_dict
 from resloco.parallel import init_ray, ray_dead_errors
 from resloco.residual.variants import check_variant
 

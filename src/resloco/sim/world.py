@@ -67,6 +67,10 @@ class WorldConfig:
     com_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Shift of the trunk's centre of mass (m), Table I's δp_CoM."""
     pushes: tuple[Push, ...] = ()
+    leg_payloads: tuple[tuple[str, float], ...] = ()
+    """Masses (leg, kg) fixed halfway down a leg's thigh from the start, e.g. (("FR", 1.5), ("RR", 1.5)):
+    a load no training episode has (Table I's payload sits on the trunk), for the out-of-distribution
+    test; the controller's model does not know them."""
     foot_solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
     cone: str = "pyramidal"
     """Friction cone of the simulator: pyramidal (cheaper) or elliptic."""
@@ -79,6 +83,10 @@ class WorldConfig:
     def __post_init__(self):
         if not 0 < self.friction <= MAX_FRICTION:
             raise ValueError(f"friction {self.friction} out of range; allowed: 0 < friction <= {MAX_FRICTION:g}")
+        for leg, mass in self.leg_payloads:
+            if leg not in go1.LEG_ORDER or not 0.0 <= mass <= 10.0:
+                raise ValueError(f"leg payload ({leg!r}, {mass}) is invalid; allowed: a leg of "
+                                 f"{', '.join(go1.LEG_ORDER)} and 0 to 10 kg")
         if not -4.0 <= self.payload_mass <= 50.0:
             raise ValueError(f"payload mass {self.payload_mass} kg out of range; allowed: -4 to 50 kg")
         if self.payload_at < 0:
@@ -123,6 +131,17 @@ def build_model(cfg: WorldConfig, visual: bool = True) -> mujoco.MjModel:
     payload.inertia = [1e-9, 1e-9, 1e-9]
     payload.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.04, 0.04, 0.03], contype=0, conaffinity=0,
                      density=0, rgba=[0.9, 0.5, 0.1, 1.0 if cfg.payload_mass > 0 else 0.0], group=1)
+    for leg, mass in cfg.leg_payloads:
+        if mass <= 0:
+            continue
+        load = spec.body(f"{leg}_thigh").add_body(name=f"{leg}_payload", pos=[0.0, 0.0, -0.5 * go1.THIGH_LENGTH])
+        load.explicitinertial = True
+        load.mass = float(mass)
+        load.ipos = [0, 0, 0]
+        load.iquat = [1, 0, 0, 0]
+        load.inertia = [float(mass) * 0.03**2 / 3] * 3
+        load.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.03, 0.03, 0.03], contype=0, conaffinity=0,
+                      density=0, rgba=[0.9, 0.5, 0.1, 1.0], group=1)
     cfg.terrain.add_to(spec, cfg.friction)
     if visual:
         _dress_for_rendering(spec)

@@ -1,0 +1,122 @@
+"""``resloco experiment ood``: the paper's out-of-distribution test (Fig. 6, "Consistent Performance via
+MPC"). The paper attaches "a 3 kg payload ... to both front and rear legs on the right side", a load no
+training episode had (Table I's payload sits on the trunk), and compares velocity tracking with and
+without it. The sentence does not say whether 3 kg is the total or each leg's, so the masses here sweep
+both readings: 0, 1.5 and 3 kg on each of the right front and right rear thighs (0, 3, 6 kg in all),
+fixed halfway down the thigh (``WorldConfig.leg_payloads``).
+
+Episodes: flat ground, commands within |v_x| <= 1 m/s, |v_y| <= 0.5 m/s, |ω_z| <= 1 rad/s, the other
+Table I factors (friction, CoM offset, initial attitude and height) drawn per episode but no trunk
+payload, 10 s; the same draws at every mass, so the masses are paired. Reported per controller and mass:
+success (fall rule and strict), RMS velocity error over the successful episodes, RMS roll and pitch
+(the posture the robot is asked to keep)."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import replace
+
+import numpy as np
+
+from resloco.experiments.episode import EpisodeConfig
+from resloco.experiments.evaluate import EVAL_CMD_RAMP, run_variants, variant_stats
+from resloco.files import write_json, write_report
+from resloco.sim.randomize import RandomizationRanges, sample_batch
+from resloco.sim.world import WorldConfig
+
+OOD_LEGS = ("FR", "RR")
+OOD_MASSES = (0.0, 1.5, 3.0)
+"""Mass (kg) on each of the ``OOD_LEGS`` thighs."""
+OOD_SEED = 5000
+OOD_CONTROLLERS = ("vanilla-mpc", "res-dyn", "res-const", "res-all")
+
+
+def ood_set(mass: float, n: int = 20, seed: int = OOD_SEED, duration: float = 10.0) -> list[EpisodeConfig]:
+    """The n episodes with ``mass`` kg on each right thigh (the same draws for every mass)."""
+    ranges = replace(RandomizationRanges(), cmd_vel=((-1.0, 1.0), (-0.5, 0.5), (-1.0, 1.0)),
+                     terrain_kinds=("flat",), terrain_probs=(1.0,))
+    legs = tuple((leg, float(mass)) for leg in OOD_LEGS) if mass > 0 else ()
+    eps = []
+    for p in sample_batch(seed, n, ranges):
+        world = WorldConfig(friction=float(p.friction), com_offset=tuple(float(v) for v in p.com_offset),
+                            leg_payloads=legs)
+        eps.append(EpisodeConfig(world=world, cmd=tuple(float(v) for v in p.cmd), duration=duration,
+                                 init_rpy=tuple(float(v) for v in p.init_rpy), init_dz=float(p.init_dz),
+                                 cmd_ramp=EVAL_CMD_RAMP))
+    return eps
+
+
+def _posture(summaries: list[dict]) -> tuple[float | None, float | None]:
+    ok = [s for s in summaries if s["success"] and s.get("rms_roll") is not None]
+    if not ok:
+        return None, None
+    return float(np.mean([s["rms_roll"] for s in ok])), float(np.mean([s["rms_pitch"] for s in ok]))
+
+
+def ood_experiment(out: str = "runs/ood", controllers=OOD_CONTROLLERS, masses=OOD_MASSES, episodes: int = 20,
+                   policy: str | None = None, jobs: int = 2, duration: float = 10.0, verbose: bool = True,
+                   ray: str | None = None) -> dict:
+    """Every controller at every leg mass: ood.json, ood.md (the table) and fig6.png."""
+    controllers = list(controllers)
+    os.makedirs(out, exist_ok=True)
+    cells = {}
+    for mass in masses:
+        eps = ood_set(mass, episodes, duration=duration)
+        runs = run_variants(controllers, eps, policy=policy, jobs=jobs, ray=ray,
+                            batch=max(1, -(-episodes // max(jobs, 1))))
+        vx = np.array([abs(e.cmd[0]) for e in eps])
+        stats = {}
+        for c in controllers:
+            s = variant_stats(runs[c], vx)
+            s["rms_roll_success_mean"], s["rms_pitch_success_mean"] = _posture(runs[c])
+            stats[c] = s
+        cells[f"{mass:g}"] = stats
+    write_json(os.path.join(out, "ood.json"), {"cells": cells, "legs": OOD_LEGS, "episodes": episodes,
+                                               "seed": OOD_SEED, "duration": duration})
+    write_report(os.path.join(out, "ood.md"), _ood_md(cells, controllers, episodes), verbose)
+    _plot(cells, controllers, os.path.join(out, "fig6.png"))
+    return cells
+
+
+def _fmt(v, spec: str) -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def _ood_md(cells: dict, controllers, episodes: int) -> str:
+    masses = list(cells)
+    lines = [f"Out-of-distribution load (Fig. 6): the mass below on each of the right front and rear thighs, "
+             f"flat ground, {episodes} episodes of 10 s per cell (seed {OOD_SEED}), commands within ±1 m/s, "
+             "±0.5 m/s, ±1 rad/s. Cells: RMS velocity error over the successful episodes (success; strict "
+             "success), then RMS roll / pitch (rad) over the successful episodes.", "",
+             "| controller | " + " | ".join(f"{m} kg per leg" for m in masses) + " |",
+             "| --- " * (1 + len(masses)) + "|"]
+    for c in controllers:
+        row = []
+        for m in masses:
+            s = cells[m][c]
+            row.append(f"{_fmt(s['rms_vel_error_success_mean'], '.3f')} ({100 * s['success_rate']:.0f} %; "
+                       f"{100 * s['success_rate_strict']:.0f} %), {_fmt(s['rms_roll_success_mean'], '.3f')} / "
+                       f"{_fmt(s['rms_pitch_success_mean'], '.3f')}")
+        lines.append(f"| {c} | " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _plot(cells: dict, controllers, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    masses = [float(m) for m in cells]
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.4))
+    for c in controllers:
+        e = [cells[f"{m:g}"][c]["rms_vel_error_success_mean"] for m in masses]
+        ok = [100 * cells[f"{m:g}"][c]["success_rate"] for m in masses]
+        ax[0].plot(masses, [np.nan if v is None else v for v in e], "o-", label=c)
+        ax[1].plot(masses, ok, "o-", label=c)
+    ax[0].set(xlabel="mass on each right thigh (kg)", ylabel="RMS velocity error, successful (m/s, rad/s)")
+    ax[1].set(xlabel="mass on each right thigh (kg)", ylabel="success (%)", ylim=(0, 105))
+    ax[1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
