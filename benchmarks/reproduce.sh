@@ -15,6 +15,7 @@ resloco experiment rd-compare --estimator kf --out results/rd_compare
 resloco experiment rd-compare --against window --estimator ground-truth --out results/rd_compare_window
 resloco experiment ablation --controllers vanilla-mpc,res-dyn,resdyn-window,res-const,res-all --out results/ablation
 resloco experiment weights --controllers vanilla-mpc,res-all --out results/weights
+resloco experiment ood --out results/ood
 resloco experiment sweep --out results/sweep
 resloco experiment factors --controllers vanilla-mpc,res-dyn --episodes 50 --out results/factors
 resloco eval --controllers $ROB --episodes 200 --jobs 2 --out results/eval200

@@ -115,11 +115,14 @@ def test_phase_residual_is_held_over_each_segment():
         np.testing.assert_allclose(dphi[k], noise[k, 0].mean())  # the mean of the four, shared
 
 
-def test_reward_terms_against_a_hand_computation():
-    cfg = EnvConfig(num_envs=2, seed=3, ranges=FLAT, max_pushes=0)
+@pytest.mark.parametrize("c_foothold", [0.0, -0.5])
+def test_reward_terms_against_a_hand_computation(c_foothold):
+    cfg = EnvConfig(num_envs=2, seed=3, ranges=FLAT, max_pushes=0, c_foothold=c_foothold)
     env = ResidualFootstepEnv(cfg)
+    act = torch.zeros(2, 16)
+    act[:, 0:12] = 0.4  # foothold residuals of 4 cm x, 4 cm y, 1.2 cm z on every leg
     for _ in range(3):
-        _, rew, done, _ = env.step(torch.zeros(2, 16))
+        _, rew, done, _ = env.step(act)
     assert not done.any()
     st = env.loop.truth()
     ctl = env.ctl
@@ -134,8 +137,10 @@ def test_reward_terms_against_a_hand_computation():
     e = ctl.x_ref - ctl.x
     e[:, [0, 1, 5]] = 0.0
     per_s = (cfg.w_lin * np.exp(-ev / cfg.sigma_v) + cfg.w_ang * np.exp(-ew / cfg.sigma_w) + cfg.r_alive
-             + cfg.c_state * np.sqrt(((w * e) ** 2).sum(axis=1)) + cfg.c_torque * np.sqrt((env.tau ** 2).sum(axis=1)))
+             + cfg.c_state * np.sqrt(((w * e) ** 2).sum(axis=1)) + cfg.c_torque * np.sqrt((env.tau ** 2).sum(axis=1))
+             + cfg.c_foothold * np.sqrt((ctl.dp_res_h ** 2).sum(axis=(1, 2))))
     np.testing.assert_allclose(rew.numpy(), per_s * 0.01, rtol=1e-5)
+    assert np.abs(ctl.dp_res_h).max() > 0.01  # the held residuals are in force, so the term counts
     assert np.all(rew.numpy() > 0)
     failed = env._reward(st, np.array([True, False]))
     assert failed[0] == cfg.r_fail and failed[1] == pytest.approx(per_s[1] * 0.01, rel=1e-5)

@@ -46,6 +46,9 @@ class EnvConfig:
     """Weight of the paper's state term ‖W(x* − x)‖ (per second)."""
     c_torque: float = -0.005
     """Weight of the paper's torque term ‖τ‖ (per second, τ in N m)."""
+    c_foothold: float = 0.0
+    """Weight of the foothold residuals' size ‖δp_res‖ over the four legs, in force (per second, m): a
+    price on moving the footholds off the heuristic when nothing calls for it (0: not in the reward)."""
     r_fail: float = -2.0
     """Reward of the step that ends in a failure (once, not scaled by the tick period)."""
     cmd_ramp: float = 1.0
@@ -111,22 +114,34 @@ class PPOConfig:
     """Table IV of the paper, plus raisimGymTorch-style defaults where the paper is silent."""
 
     hidden_dims: tuple[int, ...] = (256, 128)
+    """Hidden layers of the actor and of the critic (Table IV)."""
     activation: str = "lrelu"
+    """Activation of the hidden layers (rsl_rl's name; leaky ReLU, Table IV)."""
     num_steps_per_env: int = 200
+    """Policy steps per env in each PPO update (Table IV)."""
     num_mini_batches: int = 4
+    """Mini-batches per epoch of an update."""
     num_learning_epochs: int = 4
+    """Passes over the rollout in each update."""
     learning_rate: float = 5e-4
     """Initial learning rate; the adaptive schedule moves it to keep the KL near ``desired_kl``."""
     gamma: float = 0.996
+    """Discount (Table IV)."""
     lam: float = 0.95
+    """GAE λ (Table IV)."""
     clip_param: float = 0.2
+    """PPO's ratio clip (Table IV)."""
     value_loss_coef: float = 0.5
+    """Weight of the value loss beside the surrogate."""
     clip_value_loss: bool = False
     """rsl_rl's clipped value loss (V moves at most ``clip_param`` per update). Off: with returns of
     several units the clipped critic lagged the policy by many iterations."""
     entropy_coef: float = 0.0
+    """Weight of the entropy bonus."""
     max_grad_norm: float = 0.5
+    """Gradient-norm clip of each step."""
     desired_kl: float = 0.01
+    """KL per update the adaptive schedule aims for."""
     schedule: str = "adaptive"
     """Learning-rate schedule: rsl_rl's "adaptive" (KL-driven, ``desired_kl``) or "fixed" (Table IV's
     rate throughout)."""

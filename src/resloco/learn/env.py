@@ -21,7 +21,7 @@ does not. Both are normalised empirically.
 Reward per tick (:meth:`ResidualFootstepEnv._reward`, weights in ``EnvConfig``), scaled by the tick
 period 0.01 s so that a second of perfect walking earns w_lin + w_ang + r_alive:
     dt · [ w_lin·exp(−‖v_xy − v*_xy‖²/σ_v) + w_ang·exp(−(ω_z − ω*_z)²/σ_ω) + r_alive
-           + c_state·‖W(x* − x)‖ + c_torque·‖τ‖ ],   and r_fail (once) on a failure;
+           + c_state·‖W(x* − x)‖ + c_torque·‖τ‖ + c_foothold·‖δp_res‖ ],   and r_fail (once) on a failure;
 v in the yaw-aligned frame, W the MPC's state weights normalised to unit mean (x and y position and
 yaw excluded: their error shows in the velocity), x* the MPC's reference at the first step.
 Failure: the fall test of the evaluation (trunk / hip / thigh contact, |roll| or |pitch| > 1 rad, trunk
@@ -255,7 +255,8 @@ class ResidualFootstepEnv(VecEnv):
         e_w = (st.omega_b[:, 2] - cmd[:, 2]) ** 2
         self._vel_err = np.sqrt(e_v + e_w)
         r = (c.w_lin * np.exp(-e_v / c.sigma_v) + c.w_ang * np.exp(-e_w / c.sigma_w) + c.r_alive
-             + c.c_state * np.linalg.norm(self._w * e, axis=1) + c.c_torque * np.linalg.norm(self.tau, axis=1))
+             + c.c_state * np.linalg.norm(self._w * e, axis=1) + c.c_torque * np.linalg.norm(self.tau, axis=1)
+             + c.c_foothold * np.linalg.norm(self.ctl.dp_res_h.reshape(-1, 12), axis=1))
         return np.where(failed, c.r_fail, r * c.controller.mpc_period)
 
     def timing_summary(self) -> dict:

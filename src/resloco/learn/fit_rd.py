@@ -36,15 +36,21 @@ COMPONENTS = ("p_x", "p_y", "p_z", "roll", "pitch", "yaw", "v_x", "v_y", "v_z", 
 @dataclass(frozen=True)
 class FitConfig:
     dataset: str = "runs/rd_dataset"
+    """Folder of the residual-dynamics dataset (``resloco train --env.dataset-dir``)."""
     history: int = 4
     """h: frames before the current one (the input is (h + 1) · 57)."""
     hidden_dims: tuple[int, ...] = (256, 128)
+    """Hidden layers of π_RD."""
     epochs: int = 40
+    """Largest number of epochs (the fit stops earlier after ``patience``)."""
     samples_per_epoch: int = 1_000_000
     """Training windows drawn (without replacement) per epoch."""
     batch_size: int = 4096
+    """Windows per gradient step."""
     lr: float = 1e-3
+    """Adam's learning rate at the start; with ``--resume`` a rate given replaces the saved one."""
     val_fraction: float = 0.1
+    """Share of the episodes held out (they also choose the epoch)."""
     patience: int = 5
     """Stop after this many epochs without a better held-out loss."""
     lr_plateau: int = 2
@@ -52,7 +58,9 @@ class FitConfig:
     ``lr_min``); 0 keeps it fixed. The held-out loss at a fixed 1e-3 is noisy from epoch to epoch; the
     smaller steps let the fit settle into the minimum it was bouncing around."""
     lr_min: float = 1e-5
+    """Smallest rate the plateau halving reaches."""
     feedback_noise: float = 0.1
+    """Noise (in label standard deviations) on the f̂_{k−1} input while training."""
     feedback: bool = True
     """Keep the paper's f̂_{k−1} input. False zeroes its slots in training and deployment: the network then
     sees measurements only, and its teacher-forced and closed-loop predictions are the same."""
@@ -65,6 +73,7 @@ class FitConfig:
     closed_loop_episodes: int = 1000
     """Held-out episodes for the closed-loop metrics."""
     seed: int = 0
+    """Seed of the split, the sampling and the network's initialisation."""
 
     def __post_init__(self):
         if self.lr_plateau < 0 or not self.lr_min > 0:
