@@ -23,6 +23,7 @@ resloco eval --controllers $ROB --episodes 200 --jobs 2 --out results/eval200
 resloco eval --controllers res-all:learned --episodes 200 --jobs 2 --out results/eval200_resall_learned_gt
 # the best constant policy on the validation episodes: the reference a trained π_RF must beat
 python benchmarks/constant_phase_sweep.py --episodes 100 > results/constant_phase_sweep.md
+python benchmarks/policy_parts.py --episodes 100 > results/policy_parts.md
 if [ -d runs/rd_dataset_v67 ]; then python benchmarks/rd_r2_split.py runs/rd_dataset_v67 checkpoints/res_dynamics/checkpoint.pt; fi
 python benchmarks/speed_probe.py > results/speed_probe.txt
 resloco bench --json benchmarks/bench.json

@@ -238,3 +238,22 @@ def test_leg_payloads_load_the_right_legs_and_pull_the_robot_towards_them():
     roll = [r["trace"]["rpy"][-50:, 0].mean() for r in res]
     assert res[1]["summary"]["success"]
     assert abs(roll[0]) < 0.01 and roll[1] > 0.04, roll
+
+
+def test_the_local_pool_keeps_its_workers_between_calls():
+    import os
+
+    from resloco.parallel import Backend
+
+    b = Backend(jobs=2)
+    first = set(b.map(_pid, list(range(6))))
+    second = set(b.map(_pid, list(range(6))))
+    assert os.getpid() not in first and len(first) <= 2 and second <= first
+
+
+def _pid(_):
+    import os
+    import time
+
+    time.sleep(0.05)
+    return os.getpid()

@@ -396,4 +396,4 @@ def bench_eval(episodes: int = 16, duration: float = 3.0, batch: int = 2) -> dic
     for name in out:
         out[name]["over_local_1"] = out[name]["episodes_per_s"] / base
     return {"episodes": episodes, "episode_s": duration, "batch": batch, "backends": out,
-            "note": "the local pool spawns its processes for each call; Ray keeps its workers"}
+            "note": "both keep their worker processes between calls; each is warmed up first"}

@@ -10,7 +10,10 @@ batches as the local pool, so the results are the same); training workers become
 
 from __future__ import annotations
 
+import atexit
+import multiprocessing as mp
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 
 
@@ -41,10 +44,29 @@ def ray_dead_errors() -> tuple:
     return (RayActorError, WorkerCrashedError)
 
 
+_POOLS: dict[int, ProcessPoolExecutor] = {}
+"""The local process pools, one per size, kept for the life of this process: a spawned worker loads the
+compiled kernels (numba's cache) once, not once per call."""
+
+
+def _pool(jobs: int) -> ProcessPoolExecutor:
+    if jobs not in _POOLS:
+        _POOLS[jobs] = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"))
+    return _POOLS[jobs]
+
+
+@atexit.register
+def _close_pools() -> None:
+    for pool in _POOLS.values():
+        pool.shutdown(wait=False, cancel_futures=True)
+    _POOLS.clear()
+
+
 @dataclass(frozen=True)
 class Backend:
     """Runs a module-level function over a list of tasks: in order here (``jobs`` 1), in ``jobs`` spawned
-    processes, or as Ray tasks (``ray`` set; at most ``ray_in_flight`` at a time, None: as many as the
+    processes (a pool kept for later calls; a pool whose worker died is replaced on the next), or as Ray
+    tasks (``ray`` set; at most ``ray_in_flight`` at a time, None: as many as the
     cluster takes). The results are in task order either way."""
 
     jobs: int = 1
@@ -74,7 +96,8 @@ class Backend:
             return ray.get(refs)
         if self.jobs == 1 or len(tasks) <= 1:
             return [fn(t) for t in tasks]
-        import multiprocessing as mp
-
-        with ProcessPoolExecutor(max_workers=self.jobs, mp_context=mp.get_context("spawn")) as pool:
-            return list(pool.map(fn, tasks))
+        try:
+            return list(_pool(self.jobs).map(fn, tasks))
+        except BrokenProcessPool:
+            _POOLS.pop(self.jobs, None)
+            raise

@@ -211,16 +211,8 @@ class MomentumContactDetector:
         hysteresis: contact switches on above 0.5 + hysteresis and off below 0.5 - hysteresis.
     """
 
-    def __init__(
-        self,
-        num_envs: int,
-        dt: float = 0.001,
-        gain: float = 100.0,
-        threshold: float = 25.0,
-        force_width: float = 4.0,
-        plan_weight: float = 0.3,
-        hysteresis: float = 0.1,
-    ):
+    def __init__(self, num_envs: int, dt: float = 0.001, gain: float = 100.0, threshold: float = 25.0,
+                 force_width: float = 4.0, plan_weight: float = 0.3, hysteresis: float = 0.1):
         self.num_envs, self.dt, self.gain = num_envs, float(dt), float(gain)
         self.threshold, self.force_width = float(threshold), float(force_width)
         self.plan_weight, self.hysteresis = float(plan_weight), float(hysteresis)

@@ -179,22 +179,11 @@ class LinearKF:
             on a leg that sweeps through stance moves at several cm/s (the A/B: ``docs/design.md``).
     """
 
-    def __init__(
-        self,
-        num_envs: int,
-        dt: float = 0.001,
-        process_noise_pos: float = 0.01,
-        process_noise_vel: float = 0.1,
-        process_noise_foot: float = 0.01,
-        meas_noise_pos: float = 0.005,
-        meas_noise_vel: float = 0.1,
-        meas_noise_height: float = 0.005,
-        foot_radius: float = go1.FOOT_RADIUS,
-        swing_scale: float = 1e4,
-        gain_mode: str = "scheduled",
-        slip_gate: float | None = 0.3,
-        foot_rolling: bool = True,
-    ):
+    def __init__(self, num_envs: int, dt: float = 0.001, process_noise_pos: float = 0.01,
+                 process_noise_vel: float = 0.1, process_noise_foot: float = 0.01, meas_noise_pos: float = 0.005,
+                 meas_noise_vel: float = 0.1, meas_noise_height: float = 0.005, foot_radius: float = go1.FOOT_RADIUS,
+                 swing_scale: float = 1e4, gain_mode: str = "scheduled", slip_gate: float | None = 0.3,
+                 foot_rolling: bool = True):
         if gain_mode not in ("scheduled", "exact"):
             raise ValueError(f"unknown gain_mode {gain_mode!r}")
         if slip_gate is not None and not slip_gate >= 0:

@@ -1,0 +1,69 @@
+"""Which part of π_RF carries its success: the shipped policy on the validation episodes (seed 2000)
+with its foothold outputs zeroed or halved, or its phase outputs replaced by a constant, beside the
+best constant policy (res-const). Each variant is the checkpoint with rows of its output layer edited
+(mean actions only; the deterministic policy is evaluated).
+
+    python benchmarks/policy_parts.py [--episodes 100] [--jobs 2] > results/policy_parts.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+
+import torch
+
+from resloco.controllers import DEFAULT_POLICY
+from resloco.experiments.evaluate import evaluate
+from resloco.residual.variants import ActionSpace
+
+PARTS = ActionSpace().slices()
+
+
+def _edited(src: str, dst: str, foothold_scale: float = 1.0, phase: float | None = None) -> str:
+    ck = torch.load(src, weights_only=True)
+    sd = ck["actor_state_dict"]
+    w, b = sd["mlp.4.weight"], sd["mlp.4.bias"]
+    f, p = PARTS["footholds"], PARTS["phase"]
+    w[f] *= foothold_scale
+    b[f] *= foothold_scale
+    if phase is not None:
+        w[p] = 0.0
+        b[p] = phase
+    torch.save(ck, dst)
+    return dst
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=2000)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--policy", default=None, help="π_RF checkpoint (default: the shipped one)")
+    a = ap.parse_args()
+    src = a.policy or DEFAULT_POLICY
+    variants = (("all (the policy)", {}), ("footholds zeroed, its phase", {"foothold_scale": 0.0}),
+                ("footholds halved, its phase", {"foothold_scale": 0.5}),
+                ("its footholds, constant phase 0.75", {"phase": 0.75}),
+                ("its footholds, constant phase 1.0", {"phase": 1.0}),
+                ("zero footholds, constant phase 0.75 (res-const)", {"foothold_scale": 0.0, "phase": 0.75}))
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, (name, kw) in enumerate(variants):
+            pol = _edited(src, os.path.join(tmp, f"v{i}.pt"), **kw)
+            r = evaluate(("res-all",), out=os.path.join(tmp, f"e{i}"), seed=a.seed, n=a.episodes, policy=pol,
+                         jobs=a.jobs, verbose=False)["res-all"]
+            rows.append((name, r))
+    print(f"π_RF with parts of its output replaced, {a.episodes} validation episodes (seed {a.seed}), Table I, "
+          "10 s.\n")
+    print("| π_RF outputs used | success, strict | success | rms_vel_error, successful | \\|v_x\\| 1.2+ |")
+    print("| --- | --- | --- | --- | --- |")
+    for name, r in rows:
+        fast = r["success_by_abs_vx"].get("1.2-inf")
+        print(f"| {name} | {100 * r['success_rate_strict']:.0f} % | {100 * r['success_rate']:.0f} % | "
+              f"{r['rms_vel_error_success_mean']:.3f} | {'-' if fast is None else f'{100 * fast:.0f} %'} |")
+
+
+if __name__ == "__main__":
+    main()
