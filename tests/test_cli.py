@@ -205,3 +205,19 @@ def test_every_flag_shows_its_default(capsys):
         assert "(default:" in text or "(required)" in text
     assert main(["run", "--help"]) == 0
     assert "--ctl.gait.t-stance" in capsys.readouterr().out  # nested configs are reachable
+
+
+def test_a_run_folder_runs_again_from_its_saved_command_line(tmp_path, capsys):
+    import json
+
+    from resloco.cli import main
+
+    first, second = tmp_path / "a", tmp_path / "b"
+    assert main(["run", "--duration", "1.2", "--cmd", "0.3,-0.1,0.2", "--payload", "2", "--out", str(first)]) == 0
+    assert main(["run", "--again", str(first), "--out", str(second)]) == 0
+    a, b = (json.loads((d / "summary.json").read_text()) for d in (first, second))
+    assert a["rms_vel_error"] == b["rms_vel_error"] and a["distance"] == b["distance"]
+    cfg = json.loads((second / "config.json").read_text())
+    assert cfg["episode"]["cmd"] == [0.3, -0.1, 0.2] and cfg["episode"]["world"]["payload_mass"] == 2.0
+    assert main(["run", "--again", str(tmp_path / "none")]) == 2
+    assert "no config.json" in capsys.readouterr().err

@@ -79,6 +79,20 @@ def parse(argv: list[str]):
         raise UsageError(f"command {name!r} is not known; allowed: {', '.join(cli_args.COMMANDS)}")
     cls, prog = cli_args.COMMANDS[name], f"resloco {name}"
     a = _tyro(cls, rest, prog)
+    if name == "run" and a.again is not None:  # the saved command line, then the flags given now
+        import json
+
+        path = os.path.join(a.again, "config.json")
+        if not os.path.exists(path):
+            raise UsageError(f"--again: no config.json in {a.again!r} (resloco run writes one)")
+        with open(path) as f:
+            saved = list(json.load(f).get("argv") or [])
+        if saved[:1] == ["run"]:
+            saved = saved[1:]
+        rest = [x for i, x in enumerate(rest) if x != "--again" and (i == 0 or rest[i - 1] != "--again")]
+        rest = [x for x in rest if not x.startswith("--again=")]
+        a = _tyro(cls, saved + rest, prog)
+        a.argv = ["run", *saved, *rest]
     if name == "train" and (a.resume or a.preset != "table1"):
         from dataclasses import replace
 
@@ -133,6 +147,8 @@ def main(argv: list[str] | None = None) -> int:
     name = argv[0] if argv else ""
     try:
         name, a = parse(argv)
+        if not hasattr(a, "argv"):
+            a.argv = list(argv)  # the command line as given, for the run folder's config.json
         _check_finite(a)
         _check_out(getattr(a, "out", None))
         return COMMANDS[name](a)

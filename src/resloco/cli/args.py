@@ -102,6 +102,9 @@ class Run:
     """Also render a video (MUJOCO_GL=egl off-screen)."""
     ctl: ControllerConfig = field(default_factory=ControllerConfig)
     """The controller's configuration (gait, MPC, swing and stance control, residual timing)."""
+    again: str | None = None
+    """Re-run the run in this folder: its saved command line (config.json), with the flags given here
+    on top (e.g. a new --out)."""
 
 
 @dataclass

@@ -54,7 +54,7 @@ def cmd_run(a) -> int:
     res = run_episodes([ep], controller=a.controller, estimator=a.estimator, progress=sys.stderr.isatty(),
                        ctrl_cfg=ctrl,
                        rd=a.rd, rd_source=a.rd_source, policy=a.policy, rd_checkpoint=a.rd_checkpoint)[0]
-    write_run(res, ep, a.out, video=a.video, argv=sys.argv[1:])
+    write_run(res, ep, a.out, video=a.video, argv=getattr(a, "argv", sys.argv[1:]))
     print(json.dumps(res["summary"], indent=1))
     return 0
 
