@@ -105,8 +105,9 @@ class ClosedLoop:
     the filtered accelerometer (π_RD's input, and the dataset's); with the compiled leg loop it needs a
     ``BatchSim`` made with ``imu_every_step=True``.
 
-    Torques that are not finite never reach the simulator: that world's motors go limp for the tick and
-    ``bad_ticks`` counts it.
+    Torques that are not finite are zeroed before they reach the simulator (that world's motors go limp
+    for the tick) and ``bad_ticks`` counts them; the compiled leg ticks are counted after the period,
+    not zeroed.
     """
 
     def __init__(self, sim: BatchSim, ctl, estimator: str = "ground-truth", leg_loop: str = "compiled",
