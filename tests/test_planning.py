@@ -168,3 +168,15 @@ def test_lip_neutral_point_is_shorter_than_raibert_and_makes_the_pendulum_symmet
         x += xd * dt
     assert xd == pytest.approx(v, rel=2e-3)
     assert x == pytest.approx(lip, rel=2e-3)
+
+
+def test_reset_mask_helpers():
+    """None resets every world, a mask its rows only; a mask of the wrong length is refused by name."""
+    from resloco.batch import world_mask, zero_rows
+
+    assert world_mask(None, 3).tolist() == [True, True, True]
+    a, b = np.ones((3, 2)), np.ones(3, dtype=bool)
+    zero_rows(world_mask([True, False, True], 3), a, b)
+    assert a.tolist() == [[0, 0], [1, 1], [0, 0]] and b.tolist() == [False, True, False]
+    with pytest.raises(ValueError, match=r"shape \(2,\).*\(3,\)"):
+        world_mask([True, False], 3)

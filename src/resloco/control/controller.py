@@ -12,6 +12,7 @@ from typing import Protocol
 
 import numpy as np
 
+from resloco.batch import world_mask, zero_rows
 from resloco.control.mpc import ConvexMPC, MPCConfig
 from resloco.control.state import RobotState
 from resloco.control.swing import swing_reference
@@ -199,16 +200,12 @@ class Controller:
                 gait.rate_residual = d / cfg.mpc_period
 
     def reset(self, state: RobotState, mask: np.ndarray | None = None) -> None:
-        mask = np.ones(self.num_envs, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        mask = world_mask(mask, self.num_envs)
         self.gait.reset(mask)
         self.mpc.reset(mask)
         if self.rd is not None:
             self.rd.reset(mask)
-        self.dp_res_h[mask] = 0.0
-        self.dphi_res[mask] = 0.0
-        self._dp_cmd[mask] = 0.0
-        self._dphi_cmd[mask] = 0.0
-        self.dq_res[mask] = 0.0
+        zero_rows(mask, self.dp_res_h, self.dphi_res, self._dp_cmd, self._dphi_cmd, self.dq_res)
         self._seg_latched[mask] = self.gait.segment_stance[mask]
         feet = self._feet_world(state)
         self.liftoff_w[mask] = feet[mask]

@@ -35,12 +35,34 @@ COMPONENTS = ("p_x", "p_y", "p_z", "roll", "pitch", "yaw", "v_x", "v_y", "v_z", 
 
 @dataclass(frozen=True)
 class FitConfig:
+    """Fit of π_RD to a residual-dynamics dataset (``resloco fit-rd``): its data, network and optimisation."""
+
+    # data and inputs
     dataset: str = "runs/rd_dataset"
     """Folder of the residual-dynamics dataset (``resloco train --env.dataset-dir``)."""
+    max_samples: int | None = None
+    """Use at most this many samples (the first episodes in id order); None: all."""
+    val_fraction: float = 0.1
+    """Share of the episodes held out (they also choose the epoch)."""
     history: int = 4
     """h: frames before the current one (the input is (h + 1) · 57)."""
+    feedback: bool = True
+    """Keep the paper's f̂_{k−1} input. False zeroes its slots in training and deployment: the network then
+    sees measurements only, and its teacher-forced and closed-loop predictions are the same."""
+    feedback_noise: float = 0.1
+    """Noise (in label standard deviations) on the f̂_{k−1} input while training."""
+    closed_loop_training: bool = True
+    """From the second epoch on, fill the f̂_{k−1} input slots with the network's own closed-loop predictions
+    over the training episodes (recomputed every epoch, DAgger-style), so it learns on the inputs it will
+    see deployed; the first epoch uses the analytic labels."""
+
+    # network and random draws
     hidden_dims: tuple[int, ...] = (256, 128)
     """Hidden layers of π_RD."""
+    seed: int = 0
+    """Seed of the split, the sampling and the network's initialisation."""
+
+    # optimisation
     epochs: int = 40
     """Largest number of epochs (the fit stops earlier after ``patience``)."""
     samples_per_epoch: int = 1_000_000
@@ -49,32 +71,18 @@ class FitConfig:
     """Windows per gradient step."""
     lr: float = 1e-3
     """Adam's learning rate at the start; with ``--resume`` a rate given replaces the saved one."""
-    val_fraction: float = 0.1
-    """Share of the episodes held out (they also choose the epoch)."""
-    patience: int = 5
-    """Stop after this many epochs without a better held-out loss."""
     lr_plateau: int = 2
     """Halve the learning rate after every this many epochs without a better held-out loss (down to
     ``lr_min``); 0 keeps it fixed. The held-out loss at a fixed 1e-3 is noisy from epoch to epoch; the
     smaller steps let the fit settle into the minimum it was bouncing around."""
     lr_min: float = 1e-5
     """Smallest rate the plateau halving reaches."""
-    feedback_noise: float = 0.1
-    """Noise (in label standard deviations) on the f̂_{k−1} input while training."""
-    feedback: bool = True
-    """Keep the paper's f̂_{k−1} input. False zeroes its slots in training and deployment: the network then
-    sees measurements only, and its teacher-forced and closed-loop predictions are the same."""
-    closed_loop_training: bool = True
-    """From the second epoch on, fill the f̂_{k−1} input slots with the network's own closed-loop predictions
-    over the training episodes (recomputed every epoch, DAgger-style), so it learns on the inputs it will
-    see deployed; the first epoch uses the analytic labels."""
-    max_samples: int | None = None
-    """Use at most this many samples (the first episodes in id order); None: all."""
+    patience: int = 5
+    """Stop after this many epochs without a better held-out loss."""
+
+    # evaluation
     closed_loop_episodes: int = 1000
     """Held-out episodes for the closed-loop metrics."""
-    seed: int = 0
-    """Seed of the split, the sampling and the network's initialisation."""
-
     def __post_init__(self):
         if self.lr_plateau < 0 or not self.lr_min > 0:
             raise ValueError(f"fit-rd lr_plateau={self.lr_plateau!r} must be >= 0 and lr_min={self.lr_min!r} > 0")

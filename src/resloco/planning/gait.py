@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from resloco.batch import world_mask
+
 GAITS = {
     # name: per-leg offsets within one stance+swing cycle (fraction of the cycle), leg order FL FR RL RR
     "trot": (0.0, 0.5, 0.5, 0.0),
@@ -82,7 +84,7 @@ class GaitScheduler:
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Put the selected envs (all if ``mask`` is None) at the start of the gait cycle."""
-        mask = np.ones(self.num_envs, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        mask = world_mask(mask, self.num_envs)
         rate = self.rate_residual.copy()
         rate[mask] = 0.0
         self.rate_residual = rate

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from resloco.batch import world_mask
 from resloco.control.srbd import nominal_derivative
 
 SOURCES = ("commanded", "measured")
@@ -88,7 +89,7 @@ class AnalyticResidual:
         self._valid = np.zeros(num_envs, dtype=bool)
 
     def reset(self, mask: np.ndarray | None = None) -> None:
-        mask = np.ones(self.num_envs, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        mask = world_mask(mask, self.num_envs)
         self.filter.reset(mask)
         self.raw[mask] = 0.0
         self._valid[mask] = False

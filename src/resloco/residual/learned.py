@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from resloco.batch import world_mask
 from resloco.checkpoints import load_checkpoint
 from resloco.residual.dynamics import LowPass
 
@@ -132,7 +133,7 @@ class LearnedResidual:
         self._torch = torch
 
     def reset(self, mask: np.ndarray | None = None) -> None:
-        mask = np.ones(self.num_envs, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        mask = world_mask(mask, self.num_envs)
         self.f[mask] = 0.0
         self._count[mask] = 0
         self._fresh[mask] = True

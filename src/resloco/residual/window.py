@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from resloco.batch import world_mask, zero_rows
 from resloco.geometry import GRAVITY
 from resloco.residual.dynamics import AnalyticResidual
 
@@ -32,12 +33,17 @@ ROTATIONAL = np.r_[3:6, 9:12]
 
 @dataclass(frozen=True)
 class WindowConfig:
+    """The sliding-window regression of the residual: a ridge fit of the discrepancy on SRBM features over
+    the last ``window`` seconds, refitted at every MPC tick."""
+
     window: float = 0.5
-    """Length of the regression window (s)."""
+    """Length of the regression window (s): the fit uses the last window / sample_period samples, so an
+    old disturbance leaves the estimate after this long."""
     sample_period: float = 0.01
     """The 1 kHz discrepancy is averaged over this long into one regression sample (s)."""
     ridge: float = 0.1
-    """λ on the feature weights (features are scaled to about unit size; the bias is not penalised)."""
+    """λ on the feature weights (features are scaled to about unit size; the bias is not penalised), which
+    keeps the fit defined while the features barely vary (standing still)."""
     clip: float = 50.0
     """Bound on each component of the estimate (the analytic residual's units: m/s², rad/s²)."""
 
@@ -106,15 +112,9 @@ class WindowResidual:
         self._valid = np.zeros(num_envs, dtype=bool)
 
     def reset(self, mask: np.ndarray | None = None) -> None:
-        mask = np.ones(self.num_envs, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        mask = world_mask(mask, self.num_envs)
         self.discrepancy.reset(mask)
-        self.phi[mask] = 0.0
-        self.y[mask] = 0.0
-        self.count[mask] = 0
-        self._acc_phi[mask] = 0.0
-        self._acc_y[mask] = 0.0
-        self._n_acc[mask] = 0
-        self._valid[mask] = False
+        zero_rows(mask, self.phi, self.y, self.count, self._acc_phi, self._acc_y, self._n_acc, self._valid)
 
     def observe(self, x: np.ndarray, u_w: np.ndarray, feet_w: np.ndarray, state=None) -> None:
         """The discrepancy of the step that ended at x, paired with the features at its start."""
