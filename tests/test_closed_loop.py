@@ -192,3 +192,24 @@ def test_one_exit_rule_heightfields_have_an_edge_flat_ground_does_not():
     st.p_w[:, 0] = [100.0, 3.0 - EXIT_MARGIN + 0.01, 3.0 - EXIT_MARGIN - 0.01]
     _, _, off = loop.status(st)
     np.testing.assert_array_equal(off, [False, True, False])
+
+
+def test_compiled_leg_loop_torque_log_replays_the_run():
+    """The torques the compiled loop logs are the ones it applied: replaying them with bare mj_step from
+    a snapshot of the worlds reproduces the final state bit for bit (the bench's bare baseline)."""
+    import copy
+
+    import mujoco
+
+    from resloco.benchmarks import _compiled_loop
+
+    wall, taus, ctl, worlds, final = _compiled_loop(2, 0.1, warmup=0.6)
+    assert taus.shape == (100, 2, 12) and np.abs(taus).max() > 1.0
+    start = np.array([d.qpos.copy() for _, d in worlds])
+    replay = [(m, copy.copy(d)) for m, d in worlds]
+    for tau in taus:
+        for i, (m, d) in enumerate(replay):
+            d.ctrl[:] = tau[i]
+            mujoco.mj_step(m, d)
+    np.testing.assert_array_equal(np.array([d.qpos for _, d in replay]), final)
+    assert np.abs(final[:, 0] - start[:, 0]).min() > 0.005  # the robots walked during the logged period

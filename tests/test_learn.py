@@ -73,7 +73,7 @@ def test_smoke_training_checkpoint_and_resume(tmp_path, workers, rollout):
     changed = any(not torch.equal(w0[k], ck2["actor_state_dict"][k]) for k in w0)
     assert changed  # PPO really updated the policy
     # where the time went (resloco bench train): every worker stepped, and the parts add up
-    from resloco.benchmarks import time_breakdown
+    from resloco.throughput import time_breakdown
 
     with open(os.path.join(out, "timing.json")) as f:
         timing = json.load(f)
@@ -85,7 +85,7 @@ def test_smoke_training_checkpoint_and_resume(tmp_path, workers, rollout):
     shares = time_breakdown(timing)
     assert all(0.0 <= v <= 1.0 for v in shares.values()), shares
     assert 0.99 < sum(v for k, v in shares.items() if not k.startswith("main")) < 1.01
-    from resloco.benchmarks import cpu_use
+    from resloco.throughput import cpu_use
 
     cpu = cpu_use(timing)
     if workers > 1:  # user and system CPU of the processes, in cores: at most the machine's

@@ -264,3 +264,24 @@ def test_compiled_mpc_gives_the_numpy_forces(randomised_weights):
             bad, _ = _replay(cs, replace(MPCConfig(compiled=True), w_u=1.01e-5), weights)
             assert np.abs(bad - ref).max() / scale.min() > 1e-6
     assert len(patterns) >= 5  # settling, trot switches inside the horizon, the faster gait's
+
+
+def test_live_products_are_the_full_tables_entries_bit_for_bit():
+    """The compiled tick reads only the eight live products M_tᵀ Q M_u, computed on the rows where M_t
+    and M_u can be nonzero; the other eight vanish for the real input matrices of random states."""
+    from resloco.control.mpc_kernel import LIVE_TU, live_products
+
+    rng = np.random.default_rng(3)
+    N = 40
+    mass, inertia, _ = go1.default_inertia()
+    mpc = ConvexMPC(N, mass, inertia)
+    x0 = np.zeros((N, 12))
+    x0[:, 0:3] = rng.normal(0.0, 0.3, (N, 3))
+    x0[:, 3:6] = rng.normal(0.0, 0.3, (N, 3))
+    feet = x0[:, None, 0:3] + rng.normal(0.0, 0.2, (N, 4, 3))
+    M, _ = mpc.input_matrices(x0, feet, rng.normal(0.0, 1.0, (N, 3)))
+    QM = rng.uniform(0.1, 30.0, (N, 1, 12, 1)) * M
+    full = np.matmul(np.swapaxes(M, 2, 3)[:, :, None], QM[:, None]).reshape(N, 16, 12, 12)
+    np.testing.assert_array_equal(live_products(M, QM), full[:, LIVE_TU].transpose(0, 2, 3, 1))
+    assert np.abs(full[:, LIVE_TU]).max() > 1.0
+    assert not np.delete(full, LIVE_TU, axis=1).any()

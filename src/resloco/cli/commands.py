@@ -221,7 +221,8 @@ def cmd_export(a) -> int:
 
 
 def cmd_bench(a) -> int:
-    from resloco.benchmarks import bench_control, bench_eval, bench_train
+    from resloco.benchmarks import bench_control
+    from resloco.throughput import bench_eval, bench_train
 
     if a.worlds < 1:
         raise ValueError(f"--worlds {a.worlds} must be >= 1")

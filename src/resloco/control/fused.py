@@ -86,13 +86,14 @@ def _run(step_fn, clock, worlds, n_ticks, first_bare, done, addr, next_event, si
          sim_bias, sim_imu, sim_tau, copy_imu, acc_y, acc_a, has_acc, timers, geo, ctl_par, gait_par, flags,
          kp, kd, com_b, inertia_inv, mass, rd_a, rd_clip, phase, seg_stance, stance, hold, held, dur_swing,
          liftoff, foothold, ground_z, feet_w, x, u_w, last_tau, walk_time, holding, rd_y, rd_raw, x_prev,
-         u_prev, feet_prev, rd_valid):
+         u_prev, feet_prev, rd_valid, tau_log, tau_logged):
     """For each world in ``worlds``: up to ``n_ticks`` times (controller tick, mj_step), stopping before a
     step at or past the world's next scenario event; ``done[k]`` gets the ticks run. Where
     ``first_bare[k]``, the first of them is only the mj_step, with the torques already in ``last_tau``
     (the MPC tick's, computed by numpy). ``addr`` (N, 7):
     mjModel*, mjData*, qpos, qvel, qfrc_bias + 6, ctrl, sensordata addresses. ``timers`` += [controller
-    seconds, physics seconds]."""
+    seconds, physics seconds]. Each applied torque is written to ``tau_log[tau_logged[i], i]`` while
+    there is room (``tau_log`` (L, N, 12); L = 0 logs nothing)."""
     ts = np.zeros(2, dtype=np.int64)
     tau = np.empty(12)
     nimu = sim_imu.shape[1]
@@ -120,6 +121,10 @@ def _run(step_fn, clock, worlds, n_ticks, first_bare, done, addr, next_event, si
             for j in range(12):
                 sim_tau[i, j] = tau[j]
                 ctrl[j] = tau[j]
+            if tau_logged[i] < tau_log.shape[0]:
+                for j in range(12):
+                    tau_log[tau_logged[i], i, j] = tau[j]
+                tau_logged[i] += 1
             step_fn(_ptr(addr[i, 0]), _ptr(addr[i, 1]))
             sim_t[i] += sim_dt
             for j in range(19):
@@ -193,6 +198,7 @@ class FusedLegLoop:
         self._no_acc = (np.zeros((N, 3)), np.zeros(3))
         self.timers = np.zeros(2)
         """Accumulated [controller, physics] seconds spent in the compiled loop."""
+        self.log_torques(0)
         self._worlds: list = []
         self._addr = np.zeros((N, 7), dtype=np.int64)
 
@@ -279,4 +285,11 @@ class FusedLegLoop:
              gait.phase, gait.segment_stance, gait.stance, gait.hold, gait.held,
              np.ascontiguousarray(gait._dur_swing, dtype=float), ctl.liftoff_w, ctl.foothold_w, ctl.ground_z,
              ctl.feet_w, ctl.x, np.ascontiguousarray(ctl.u_w, dtype=float), ctl.last_tau, ctl.walk_time,
-             ctl._holding, rd_y, rd_raw, x_prev, u_prev, feet_prev, rd_valid)
+             ctl._holding, rd_y, rd_raw, x_prev, u_prev, feet_prev, rd_valid, self.tau_log, self.tau_logged)
+
+    def log_torques(self, steps: int) -> None:
+        """From now on, record the torques applied at each of the next ``steps`` physics steps of every
+        world in ``tau_log`` (steps, N, 12); 0 stops recording. ``tau_logged`` (N,) counts them."""
+        N = self.sim.num_envs
+        self.tau_log = np.zeros((steps, N, 12))
+        self.tau_logged = np.zeros(N, dtype=np.int64)

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from resloco.control import qp
-from resloco.control.mpc_kernel import daqp_settings, kernel, scratch_for
+from resloco.control.mpc_kernel import LIVE_TU, daqp_settings, kernel, live_products, scratch_for
 from resloco.geometry import GRAVITY, GRAVITY_W, euler_rate_map, rotation_from_rpy, skew
 
 
@@ -98,11 +98,12 @@ class MPCStats:
     build_s: deque = field(default_factory=deque)
     solve_s: deque = field(default_factory=deque)
 
-    def record(self, build: float, solve: float) -> None:
-        self.solves += 1
-        self.build_s.append(build)
-        self.solve_s.append(solve)
-        if len(self.build_s) > self.keep:
+    def record(self, build: float, solve: float, count: int = 1) -> None:
+        """``count`` solves that took ``build`` and ``solve`` seconds each."""
+        self.solves += count
+        self.build_s.extend((build,) * count)
+        self.solve_s.extend((solve,) * count)
+        while len(self.build_s) > self.keep:
             self.build_s.popleft()
             self.solve_s.popleft()
 
@@ -136,6 +137,7 @@ class ConvexMPC:
         # 2·S as a (H·H, 16) matrix: the full Hessian over all (stage, leg, xyz) is one matmul per env,
         # 2 Σ_t S_t ⊗ P_t = (S2 @ P.reshape(16, 144)) laid out as (j, j', 12, 12)
         self.S2 = np.ascontiguousarray(2.0 * self.S.reshape(16, H * H).T)
+        self.S2_live = np.ascontiguousarray(self.S2[:, LIVE_TU])  # the columns the compiled tick reads
         self.last_u = np.zeros((num_envs, 4, 3))
         self.last_u[..., 2] = mass * GRAVITY / 4
         # multipliers of the last solution on the full (stage, leg, [3 bounds, 4 pyramid rows]) grid
@@ -215,7 +217,7 @@ class ConvexMPC:
         live = [p for p in pats if p is not None]
 
         def cat(i, dtype):
-            return np.concatenate([p[i] for p in live]).astype(dtype) if live else np.zeros(0, dtype)
+            return np.concatenate([p[i] for p in live]).astype(dtype, copy=False) if live else np.zeros(0, dtype)
 
         J3, L3, f_nom, leg0 = cat(9, np.int64), cat(10, np.int64), cat(5, float), cat(11, np.int64)
         slot_idx, warm_idx = cat(7, np.int64), cat(8, np.int64)
@@ -226,14 +228,13 @@ class ConvexMPC:
         if self._work is None:  # daqp's problem and result structs, and the QP's arrays (kept alive here)
             sc = scratch_for(cfg.horizon)
             self._work = (np.zeros(16, dtype=np.int64), np.zeros(16, dtype=np.int64), sc[:5], *sc[5:])
-        kernel()(np.ascontiguousarray(P), f_full, self.S2, cfg.horizon, offs, J3, L3, f_nom, leg0, nfs, slot_idx,
+        kernel()(P, f_full, self.S2_live, cfg.horizon, offs, J3, L3, f_nom, leg0, nfs, slot_idx,
                  warm_idx, cfg.w_u, cfg.mu, cfg.f_min, cfg.f_max, cfg.warm_start, lam, self.last_u, out, ok,
                  daqp_settings(), *self._work)
         t2 = time.perf_counter()
         self.stats.failures += int((~ok).sum())
         self.stats.solver_s += t2 - t1
-        for _ in range(N):
-            self.stats.record((t1 - t0) / N, (t2 - t1) / N)
+        self.stats.record((t1 - t0) / N, (t2 - t1) / N, count=N)
         self.last_u = out
         self.stats.call_s += t2 - t0
         return out
@@ -305,12 +306,12 @@ class ConvexMPC:
         M, Mphi = self.input_matrices(x0, feet_w, x_ref[:, 0, 6:9])
         e = self.free_response(x0, Mphi, f_res) - x_ref  # (N, H, 12)
         QM = self.Q[:, None, :, None] * M  # (N, 4, 12, 12)
-        P = np.matmul(np.swapaxes(M, 2, 3)[:, :, None], QM[:, None]).reshape(N, 16, 12, 12)  # M_tᵀ Q M_u
         E = np.matmul(self.Ct[None], e[:, None])  # (N, 4, H, 12): E_t = C_tᵀ e
         f_full = 2.0 * np.matmul(E, QM).sum(axis=1)
         f_full = f_full.reshape(N, 12 * H)
         if cfg.compiled and cfg.solver == "daqp":
-            return self._solve_compiled(P, f_full, contact, t0)
+            return self._solve_compiled(live_products(M, QM), f_full, contact, t0)
+        P = np.matmul(np.swapaxes(M, 2, 3)[:, :, None], QM[:, None]).reshape(N, 16, 12, 12)  # M_tᵀ Q M_u
         HF = np.matmul(self.S2[None], P.reshape(N, 16, 144))  # (N, H·H, 144)
         build_s = (time.perf_counter() - t0) / N
         out = self.last_u.copy()

@@ -46,12 +46,26 @@ def _library():
     return lib
 
 
+def live_products(M: np.ndarray, QM: np.ndarray) -> np.ndarray:
+    """The live products P_tu = M_tᵀ Q M_u of :data:`LIVE_TU`, laid out (N, 12, 12, 8) so that the eight
+    terms of one Hessian entry are adjacent in memory. M, QM: (N, 4, 12, 12), QM = Q M. Each product is
+    the same 12×12 matmul as in the full (N, 16, 12, 12) table, so the values are equal bit for bit."""
+    N = M.shape[0]
+    # M_0, M_1 have rows only in v̇ / ω̇ (6:12), M_2, M_3 only in ṗ / φ̇ (0:6): the products need those rows
+    lo = np.swapaxes(M[:, 0:2, 6:12], 2, 3)[:, :, None] @ QM[:, None, 0:2, 6:12]  # (t, u) in {0, 1}²
+    hi = np.swapaxes(M[:, 2:4, 0:6], 2, 3)[:, :, None] @ QM[:, None, 2:4, 0:6]  # (t, u) in {2, 3}²
+    lo, hi = lo.reshape(N, 4, 12, 12), hi.reshape(N, 4, 12, 12)
+    return np.ascontiguousarray(np.concatenate([lo, hi], axis=1).transpose(0, 2, 3, 1))
+
+
 @numba.njit(cache=False, nogil=True)
 def assemble(P, f_full, S2, H, n, a0, nf, J3, L3, f_nom, w_u, mu, f_min, f_max, scratch):
     """World n's QP over its nf stance forces (variables a0 … a0 + 3nf of the batch's index arrays):
     the Hessian entries 2 Σ_tu S_tu[j, j'] P_tu[l, l'] + 2 w_u I, the gradient, the friction pyramids
-    (4 rows per force) and the bounds, in daqp's layout (bounds first, then rows). The arrays are views
-    into ``scratch`` (:func:`scratch_for`), which the caller keeps alive while daqp reads them."""
+    (4 rows per force) and the bounds, in daqp's layout (bounds first, then rows). P is
+    :func:`live_products`' (N, 12, 12, 8) table and S2 the (H·H, 8) matching columns of 2·S. The arrays
+    are views into ``scratch`` (:func:`scratch_for`), which the caller keeps alive while daqp reads
+    them."""
     nv = 3 * nf
     nc = 7 * nf
     Hb, fb, Ab, bub, blb = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
@@ -62,9 +76,8 @@ def assemble(P, f_full, S2, H, n, a0, nf, J3, L3, f_nom, w_u, mu, f_min, f_max, 
             jb, lb = J3[a0 + b], L3[a0 + b]
             row = ja * H + jb
             s = 0.0
-            for q in range(LIVE_TU.shape[0]):
-                tu = LIVE_TU[q]
-                s += S2[row, tu] * P[n, tu, la, lb]
+            for q in range(8):
+                s += S2[row, q] * P[n, la, lb, q]
             Hq[a, b] = s
             Hq[b, a] = s
     for a in range(nv):
