@@ -72,7 +72,16 @@ def test_eval_jobs_do_not_change_results(tmp_path):
                        for s in r["episodes"]]
     assert strip(one) == strip(two)
     assert len(one["episodes"]) == 2 and set(one["success_by_abs_vx"]) == {"0-0.7", "0.7-1.2", "1.2-inf"}
-    assert (tmp_path / "b" / "eval.md").read_text().count("vanilla-mpc") == 2
+    assert (tmp_path / "b" / "eval.md").read_text().count("vanilla-mpc") == 3  # overall, speed and terrain tables
+
+
+def test_success_by_terrain_counts_each_kind():
+    from resloco.experiments.evaluate import variant_stats
+
+    summ = [{"success": ok, "success_strict": ok, "rms_vel_error": 0.1} for ok in (True, False, True, True)]
+    r = variant_stats(summ, np.zeros(4), ["flat", "flat", "rough", "stepped"])
+    assert r["success_by_terrain"] == {"flat": 0.5, "rough": 1.0, "stepped": 1.0}
+    assert "success_by_terrain" not in variant_stats(summ, np.zeros(4))
 
 
 def test_paired_comparison_counts_discordant_episodes():

@@ -126,8 +126,9 @@ def paired_against(result: dict, base_name: str) -> dict:
     return out
 
 
-def variant_stats(summaries: list[dict], vx: np.ndarray) -> dict:
-    """One variant's figures from its episode summaries; vx (n,) the commanded |v_x| of each episode."""
+def variant_stats(summaries: list[dict], vx: np.ndarray, terrain: list[str] | None = None) -> dict:
+    """One variant's figures from its episode summaries; vx (n,) the commanded |v_x| of each episode,
+    ``terrain`` its terrain kind (adds ``success_by_terrain``)."""
     ev = [s["rms_vel_error"] for s in summaries if s["rms_vel_error"] is not None]
     ev_ok = [s["rms_vel_error"] for s in summaries if s["success"] and s["rms_vel_error"] is not None]
     ok = np.array([s["success"] for s in summaries])
@@ -138,12 +139,15 @@ def variant_stats(summaries: list[dict], vx: np.ndarray) -> dict:
             "rms_vel_error_median": float(np.median(ev)) if ev else None,
             "rms_vel_error_success_mean": float(np.mean(ev_ok)) if ev_ok else None,
             "success_by_abs_vx": {k: (float(ok[m].mean()) if m.any() else None) for k, m in bands.items()},
+            **({} if terrain is None else {"success_by_terrain": {
+                k: float(ok[np.asarray(terrain) == k].mean()) for k in dict.fromkeys(sorted(terrain))}}),
             "episodes": summaries}
 
 
-def eval_markdown(result: dict, paired: dict, vx: np.ndarray, head: str) -> str:
+def eval_markdown(result: dict, paired: dict, vx: np.ndarray, head: str, terrain: list[str] | None = None) -> str:
     """The eval.md tables: success (strict beside the fall rule), RMS velocity error (all episodes up to
-    the fall, and the successful ones only, as in the paper's cells), per speed band, paired tests."""
+    the fall, and the successful ones only, as in the paper's cells), per speed band, per terrain kind
+    (with ``terrain``, the episodes' kinds), paired tests."""
     f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
     pct = lambda v: "-" if v is None else f"{100 * v:.0f} %"  # noqa: E731
     names = list(result)
@@ -163,6 +167,14 @@ def eval_markdown(result: dict, paired: dict, vx: np.ndarray, head: str) -> str:
               "| controller | " + " | ".join(heads) + " |", "| --- |" + " --- |" * len(heads)]
     for name, r in result.items():
         lines.append(f"| {name} | " + " | ".join(pct(v) for v in r["success_by_abs_vx"].values()) + " |")
+    if terrain is not None:
+        kinds = list(dict.fromkeys(sorted(terrain)))
+        lines += ["", "Success by terrain (episodes of each kind in brackets; heightfield episodes end, as "
+                  "successes, when the robot leaves the terrain, flat ones run their full length):", "",
+                  "| controller | " + " | ".join(f"{k} ({list(terrain).count(k)})" for k in kinds) + " |",
+                  "| --- |" + " --- |" * len(kinds)]
+        for name, r in result.items():
+            lines.append(f"| {name} | " + " | ".join(pct(r["success_by_terrain"][k]) for k in kinds) + " |")
     if paired:
         lines += ["", "Paired on the same episodes, each variant against the first (episodes only it survived, "
                   "only the first survived; two-sided exact sign test on those):", "",
@@ -213,11 +225,12 @@ def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-const", "res-all"), out
     runs = run_variants(controllers, eps, policy=policy, rd_checkpoint=rd_checkpoint, jobs=jobs, batch=batch,
                         progress=jobs == 1 and verbose, ray=ray)
     vx = np.array([abs(e.cmd[0]) for e in eps])
-    result = {spec: variant_stats(runs[spec], vx) for spec in controllers}
+    terrain = [e.world.terrain.kind for e in eps]
+    result = {spec: variant_stats(runs[spec], vx, terrain) for spec in controllers}
     paired = paired_comparisons(result)
     write_json(os.path.join(out, "eval.json"), {**result, "_paired": paired} if paired else result)
     head = (f"Held-out set: {n} episodes (seed {seed}) of {duration:g} s drawn from Table I, "
             f"commands ramped in over {cmd_ramp:g} s"
             + (", with the training env's pushes and payload positions." if disturbances == "train" else "."))
-    write_report(os.path.join(out, "eval.md"), eval_markdown(result, paired, vx, head), verbose)
+    write_report(os.path.join(out, "eval.md"), eval_markdown(result, paired, vx, head, terrain), verbose)
     return result
