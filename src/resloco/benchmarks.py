@@ -13,7 +13,8 @@
 - ``overhead_ratio_closed_loop`` / ``mpc_tick_ms_closed_loop``: the same for
   :class:`~resloco.closed_loop.ClosedLoop`, the loop that training, ``resloco eval`` and the experiments
   step (compiled leg loop and MPC, one 100 Hz period at a time), against bare ``mj_step`` replaying the
-  torques it applied at every step.
+  torques it applied at every step; ``rounds`` interleaved pairs (loop, bare), the median reported with
+  the spread.
 - ``residual_dynamics``: the cost of res-dyn's analytic residual and resdyn-window's sliding-window
   regression per world and MPC tick, beside the MPC tick of the same closed loop (:func:`residual_cost`).
 """
@@ -185,7 +186,7 @@ def residual_cost(num_worlds: int = 100, seconds: float = 0.5) -> dict:
     return out
 
 
-def bench_control(num_worlds: int = 100, seconds: float = 1.0) -> dict:
+def bench_control(num_worlds: int = 100, seconds: float = 1.0, rounds: int = 5) -> dict:
     c0 = ControllerConfig()
     reference = replace(c0, mpc=replace(c0.mpc, compiled=False))  # the numpy MPC, solver by solver
     wall1, taus1, ctl1, _ = _closed_loop(1, max(seconds, 2.0), cfg=reference)
@@ -204,9 +205,12 @@ def bench_control(num_worlds: int = 100, seconds: float = 1.0) -> dict:
     bareC = _bare(snapC, tausC)
     stC = ctlC.mpc.stats
     _compiled_loop(2, 0.05, warmup=0.1)  # compile the leg loop outside the timing
-    wallL, tausL, ctlL, snapL, _ = _compiled_loop(num_worlds, seconds)
-    bareL = _bare(snapL, tausL, run=ctlL.cfg.decimation)
-    stL = ctlL.mpc.stats
+    ratios, ticks = [], []
+    for _ in range(rounds):  # the host's speed drifts within a minute: pairs (loop, bare), median over them
+        wallL, tausL, ctlL, snapL, _ = _compiled_loop(num_worlds, seconds)
+        ratios.append(wallL / _bare(snapL, tausL, run=ctlL.cfg.decimation))
+        stL = ctlL.mpc.stats
+        ticks.append(float(np.median(np.asarray(stL.build_s) + np.asarray(stL.solve_s)) * 1e3))
     return {
         "machine": f"{platform.processor() or platform.machine()}, {__import__('os').cpu_count()} cores",
         "solver": ControllerConfig().mpc.solver,
@@ -214,8 +218,11 @@ def bench_control(num_worlds: int = 100, seconds: float = 1.0) -> dict:
         "mpc_tick_ms_single_world": float(np.median(tick) * 1e3),
         "mpc_tick_ms_compiled": float(np.median(np.asarray(stC.build_s) + np.asarray(stC.solve_s)) * 1e3),
         "overhead_ratio_compiled": float(wallC / bareC),
-        "overhead_ratio_closed_loop": float(wallL / bareL),
-        "mpc_tick_ms_closed_loop": float(np.median(np.asarray(stL.build_s) + np.asarray(stL.solve_s)) * 1e3),
+        "overhead_ratio_closed_loop": float(np.median(ratios)),
+        "overhead_ratio_closed_loop_rounds": {"median": float(np.median(ratios)), "min": float(min(ratios)),
+                                              "max": float(max(ratios)), "values": [float(r) for r in ratios]},
+        "mpc_tick_ms_closed_loop": float(np.median(ticks)),
+        "mpc_tick_ms_closed_loop_rounds": [float(t) for t in ticks],
         "mpc_tick_ms_osqp": solvers["osqp"]["tick_ms"],
         "mpc_tick_ms_proxsuite": solvers["proxsuite"]["tick_ms"],
         "solvers_on_recorded_qps": solvers,
