@@ -8,9 +8,9 @@ import os
 import time
 from dataclasses import replace
 
-import mujoco
 import numpy as np
 
+from resloco.benchmarks import _bare
 from resloco.control.controller import ControllerConfig
 from resloco.learn.config import EnvConfig
 from resloco.learn.env import ResidualFootstepEnv
@@ -99,13 +99,10 @@ costs more: each step then finds its world's data evicted by the others."""
 
 
 def _bare_steps(worlds, n_phys: int, run: int = BARE_RUN) -> float:
-    """Wall time of n_phys bare mj_steps of every world, ``run`` steps of one world at a time."""
-    t0 = time.perf_counter()
-    for _ in range(n_phys // run):
-        for m, d in worlds:
-            for _ in range(run):
-                mujoco.mj_step(m, d)
-    return time.perf_counter() - t0
+    """Wall time of n_phys bare mj_steps of every world, ``run`` steps of one world at a time, each
+    world's control held (:func:`resloco.benchmarks._bare`)."""
+    held = np.array([d.ctrl for _, d in worlds])
+    return _bare(worlds, np.broadcast_to(held, (n_phys // run * run, *held.shape)), run=run)
 
 
 def _bare_worker(cfg, n_phys: int, barrier, queue) -> None:

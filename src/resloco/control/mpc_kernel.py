@@ -54,8 +54,10 @@ def live_products(M: np.ndarray, QM: np.ndarray) -> np.ndarray:
     # M_0, M_1 have rows only in v̇ / ω̇ (6:12), M_2, M_3 only in ṗ / φ̇ (0:6): the products need those rows
     lo = np.swapaxes(M[:, 0:2, 6:12], 2, 3)[:, :, None] @ QM[:, None, 0:2, 6:12]  # (t, u) in {0, 1}²
     hi = np.swapaxes(M[:, 2:4, 0:6], 2, 3)[:, :, None] @ QM[:, None, 2:4, 0:6]  # (t, u) in {2, 3}²
-    lo, hi = lo.reshape(N, 4, 12, 12), hi.reshape(N, 4, 12, 12)
-    return np.ascontiguousarray(np.concatenate([lo, hi], axis=1).transpose(0, 2, 3, 1))
+    out = np.empty((N, 12, 12, 8))
+    out[..., 0:4] = lo.reshape(N, 4, 12, 12).transpose(0, 2, 3, 1)
+    out[..., 4:8] = hi.reshape(N, 4, 12, 12).transpose(0, 2, 3, 1)
+    return out
 
 
 @numba.njit(cache=False, nogil=True)

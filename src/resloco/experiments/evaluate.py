@@ -140,7 +140,7 @@ def variant_stats(summaries: list[dict], vx: np.ndarray, terrain: list[str] | No
             "rms_vel_error_success_mean": float(np.mean(ev_ok)) if ev_ok else None,
             "success_by_abs_vx": {k: (float(ok[m].mean()) if m.any() else None) for k, m in bands.items()},
             **({} if terrain is None else {"success_by_terrain": {
-                k: float(ok[np.asarray(terrain) == k].mean()) for k in dict.fromkeys(sorted(terrain))}}),
+                k: float(ok[np.asarray(terrain) == k].mean()) for k in sorted(set(terrain))}}),
             "episodes": summaries}
 
 
@@ -168,7 +168,7 @@ def eval_markdown(result: dict, paired: dict, vx: np.ndarray, head: str, terrain
     for name, r in result.items():
         lines.append(f"| {name} | " + " | ".join(pct(v) for v in r["success_by_abs_vx"].values()) + " |")
     if terrain is not None:
-        kinds = list(dict.fromkeys(sorted(terrain)))
+        kinds = sorted(set(terrain))
         lines += ["", "Success by terrain (episodes of each kind in brackets; heightfield episodes end, as "
                   "successes, when the robot leaves the terrain, flat ones run their full length):", "",
                   "| controller | " + " | ".join(f"{k} ({list(terrain).count(k)})" for k in kinds) + " |",
