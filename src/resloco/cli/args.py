@@ -95,7 +95,7 @@ class Run:
     estimator: Estimator = "ground-truth"
     """State the controller sees: ground truth, or the KF estimator."""
     blind_footholds: bool = False
-    """Footholds at each leg's previous touchdown height, not chosen on the terrain's height map."""
+    """Footholds at the height of each leg's last lift-off, not chosen on the terrain's height map."""
     out: str = "runs/run"
     """Output folder."""
     video: bool = False

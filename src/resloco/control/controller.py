@@ -47,7 +47,7 @@ class ControllerConfig:
     footstep: FootstepConfig = field(default_factory=FootstepConfig)
     foothold_map: FootholdMapConfig | None = field(default_factory=FootholdMapConfig)
     """Move footholds to flat ground on the height map and set them on it (None: blind footholds at the
-    height of each leg's previous touchdown). Used when :attr:`Controller.terrains` is set."""
+    height where each leg's foot stood at its last lift-off). Used when :attr:`Controller.terrains` is set."""
     body_height: float = go1.NOMINAL_HEIGHT
     """Trunk-origin height above the mean ground height under the feet (m)."""
     swing_height: float = 0.08
@@ -276,9 +276,11 @@ class Controller:
         switched = self.gait.step(cfg.dt, self.dphi_res if mpc_tick else None)
         if switched.any():
             lift = switched & ~self.gait.stance
-            land = switched & self.gait.stance
+            # the ground under a leg is where its foot stood through the stance just ended: at a scheduled
+            # touchdown the foot may still be in the air (a late or blocked step), and taking its height
+            # then would raise the next swing's target, step after step
             self.liftoff_w[lift] = feet_w[lift]
-            self.ground_z[land] = feet_w[land][:, 2] - go1.FOOT_RADIUS
+            self.ground_z[lift] = feet_w[lift][:, 2] - go1.FOOT_RADIUS
         holding = self._holding = self.gait.hold > 1e-9  # after this tick's gait step; used below
         if holding.any():
             self.ground_z[holding] = feet_w[holding][..., 2] - go1.FOOT_RADIUS

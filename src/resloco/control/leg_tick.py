@@ -174,12 +174,10 @@ def _leg_tick(i, qp, qv, qb, geo, ctl_par, gait_par, flags, kp, kd, com_b, inert
             switched[leg] = new != stance[i, leg]
             stance[i, leg] = new
     for leg in range(4):
-        if switched[leg]:
-            if stance[i, leg]:
-                ground_z[i, leg] = feet_w[i, leg, 2] - foot_r
-            else:
-                for j in range(3):
-                    liftoff[i, leg, j] = feet_w[i, leg, j]
+        if switched[leg] and not stance[i, leg]:  # lift-off: the ground is where the foot stood
+            ground_z[i, leg] = feet_w[i, leg, 2] - foot_r
+            for j in range(3):
+                liftoff[i, leg, j] = feet_w[i, leg, j]
     hld = hold[i] > 1e-9
     holding[i] = hld
     if hld:

@@ -49,8 +49,8 @@ class MPCConfig:
     axis_omega: tuple[float, float, float] = (0.3, 0.3, 1.0)
     mu: float = 0.3
     """Friction coefficient of the pyramid (the controller's belief, not the simulator's). A pyramid
-    |f_x|, |f_y| ≤ μ f_z lets the tangential force reach √2·μ f_z, so 0.3 stays inside the cone of
-    Table I's lowest ground friction, 0.4."""
+    |f_x|, |f_y| ≤ μ f_z lets the tangential force reach √2·μ f_z, so with 0.3 it stays within 0.42 f_z,
+    about the cone of Table I's lowest ground friction, 0.4."""
     f_min: float = 0.0
     """Lower bound on a stance foot's normal force (N)."""
     f_max: float = 150.0

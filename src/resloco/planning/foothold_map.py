@@ -4,8 +4,8 @@ The heuristic (and residual) foothold is moved to the nearest point, within ``se
 neighbourhood is flat: the relief (max − min height) of the ground within ``relief_radius`` is at most
 ``max_relief``. A foot that lands there has its whole sole on one surface and its shin clear of a step
 edge. Where no such point exists (a steep slope) the foothold keeps its place. Either way its height is
-the ground's at the chosen point, so the swing ends on the ground instead of at the height of the leg's
-previous touchdown (no early or late touchdown on a slope or a step).
+the ground's at the chosen point, so the swing ends on the ground instead of at the height where the
+leg's foot last stood (no early or late touchdown on a slope or a step).
 
 The map is the terrain's own heightfield (:class:`~resloco.sim.terrain.TerrainConfig`), i.e. a perfect
 height map; flat terrains are left alone.

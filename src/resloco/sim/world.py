@@ -72,8 +72,12 @@ class WorldConfig:
     a load no training episode has (Table I's payload sits on the trunk), for the out-of-distribution
     test; the controller's model does not know them."""
     foot_solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
-    cone: str = "pyramidal"
-    """Friction cone of the simulator: pyramidal (cheaper) or elliptic."""
+    cone: str = "elliptic"
+    """Friction cone of the simulator: elliptic (Coulomb's cone, the same friction in every direction) or
+    pyramidal. MuJoCo's pyramid for a point contact is |f_t1| + |f_t2| ≤ μ f_n in the contact frame's
+    axes, which on a plane are the world's: a foot pushed at 45° to them slides at 0.71 μ
+    (``benchmarks/friction_cone.py``), so a robot walking diagonally, or turned by 45°, stands on 29 % less
+    friction than one walking along x."""
     impratio: float = 100.0
     """Frictional-to-normal constraint impedance ratio of MuJoCo's soft contacts. At MuJoCo's default of 1
     the friction is soft enough that loaded stance feet creep: under the robustness scenario's 6 kg head
