@@ -213,3 +213,20 @@ def test_compiled_leg_loop_torque_log_replays_the_run():
             mujoco.mj_step(m, d)
     np.testing.assert_array_equal(np.array([d.qpos for _, d in replay]), final)
     assert np.abs(final[:, 0] - start[:, 0]).min() > 0.005  # the robots walked during the logged period
+
+
+def test_blind_footholds_stay_on_flat_ground_through_late_touchdowns():
+    # held-out episode 24 (seed 1000): flat plane, friction 0.4, 4.5 kg, a fast diagonal command; π_RF's
+    # late touchdowns used to raise the blind footholds' ground estimate step after step (one foot's
+    # target 0.1 m up by 3 s, a fall at 3.3 s). The ground is taken at lift-off, where the foot stood.
+    from dataclasses import replace
+
+    from resloco.experiments.evaluate import eval_set
+
+    ep = replace(eval_set(1000, 25, 10.0)[24], duration=3.5)
+    assert ep.world.terrain.is_flat
+    res = run_episodes([ep], "res-all")[0]
+    tr = res["trace"]
+    assert res["summary"]["success"]
+    late = tr["t"] > 1.0
+    assert np.abs(tr["heuristic"][late][..., 2] - go1.FOOT_RADIUS).max() < 0.03
