@@ -1,10 +1,13 @@
 """Closed-loop smoke tests with physical thresholds (short, flat ground)."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from resloco.control.controller import ControllerConfig
 from resloco.experiments.episode import EpisodeConfig, run_episodes
+from resloco.experiments.evaluate import eval_set
 from resloco.planning.gait import GaitConfig
 from resloco.robots import go1
 
@@ -48,7 +51,6 @@ def test_batch_worlds_are_independent():
 def test_faster_trot_holds_one_and_a_half_metres_per_second():
     """With a 0.2 / 0.2 s trot the nominal controller reaches and holds 1.5 m/s (the paper's 0.3 s stance
     would sweep the feet past the knee limit at this speed)."""
-    from dataclasses import replace
 
     c0 = ControllerConfig()
     fast = replace(c0, gait=replace(c0.gait, t_stance=0.2, t_swing=0.2))
@@ -219,10 +221,6 @@ def test_blind_footholds_stay_on_flat_ground_through_late_touchdowns():
     # held-out episode 24 (seed 1000): flat plane, friction 0.4, 4.5 kg, a fast diagonal command; π_RF's
     # late touchdowns used to raise the blind footholds' ground estimate step after step (one foot's
     # target 0.1 m up by 3 s, a fall at 3.3 s). The ground is taken at lift-off, where the foot stood.
-    from dataclasses import replace
-
-    from resloco.experiments.evaluate import eval_set
-
     ep = replace(eval_set(1000, 25, 10.0)[24], duration=3.5)
     assert ep.world.terrain.is_flat
     res = run_episodes([ep], "res-all")[0]

@@ -140,7 +140,6 @@ class Controller:
         self.liftoff_w = np.zeros((N, 4, 3))
         self.foothold_w = np.zeros((N, 4, 3))
         self.heuristic_w = np.zeros((N, 4, 3))
-        self.ground_z = np.zeros((N, 4))
         self.feet_w = np.zeros((N, 4, 3))
         self.x = np.zeros((N, 12))
         self.x_ref = np.zeros((N, 12))
@@ -211,7 +210,6 @@ class Controller:
         self.liftoff_w[mask] = feet[mask]
         self.foothold_w[mask] = feet[mask]
         self.heuristic_w[mask] = feet[mask]
-        self.ground_z[mask] = feet[mask, :, 2] - go1.FOOT_RADIUS
         x = self.srb_state(state)
         self.p_des_xy[mask] = x[mask, 0:2]
         self.yaw_des[mask] = x[mask, 5]
@@ -223,6 +221,13 @@ class Controller:
     def _feet_world(self, state: RobotState) -> np.ndarray:
         pb = go1.foot_position_b(state.q.reshape(-1, 4, 3))
         return state.p_w[:, None, :] + rotate(state.R_wb, pb)
+
+    @property
+    def ground_z(self) -> np.ndarray:
+        """(N, 4) ground height under each leg: where its foot stood at its last lift-off (or while
+        settling). Not the scheduled touchdown: the foot may still be in the air then (a late or blocked
+        step), and taking its height would raise the next swing's target, step after step."""
+        return self.liftoff_w[..., 2] - go1.FOOT_RADIUS
 
     def srb_state(self, state: RobotState) -> np.ndarray:
         """x = [p_CoM, rpy, v_CoM, ω_b] of the nominal model (its CoM, not the payload-shifted one)."""
@@ -276,14 +281,9 @@ class Controller:
         switched = self.gait.step(cfg.dt, self.dphi_res if mpc_tick else None)
         if switched.any():
             lift = switched & ~self.gait.stance
-            # the ground under a leg is where its foot stood through the stance just ended: at a scheduled
-            # touchdown the foot may still be in the air (a late or blocked step), and taking its height
-            # then would raise the next swing's target, step after step
             self.liftoff_w[lift] = feet_w[lift]
-            self.ground_z[lift] = feet_w[lift][:, 2] - go1.FOOT_RADIUS
         holding = self._holding = self.gait.hold > 1e-9  # after this tick's gait step; used below
         if holding.any():
-            self.ground_z[holding] = feet_w[holding][..., 2] - go1.FOOT_RADIUS
             self.liftoff_w[holding] = feet_w[holding]
         if mpc_tick:  # 100 Hz; a leg that switches between ticks keeps the last forces until the next one
             self._plan_and_solve(state, x, feet_w, cmd)

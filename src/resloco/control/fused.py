@@ -85,7 +85,7 @@ def _now(clock, ts) -> float:
 def _run(step_fn, clock, worlds, n_ticks, first_bare, done, addr, next_event, sim_t, sim_dt, sim_qpos, sim_qvel,
          sim_bias, sim_imu, sim_tau, copy_imu, acc_y, acc_a, has_acc, timers, geo, ctl_par, gait_par, flags,
          kp, kd, com_b, inertia_inv, mass, rd_a, rd_clip, phase, seg_stance, stance, hold, held, dur_swing,
-         liftoff, foothold, ground_z, feet_w, x, u_w, last_tau, walk_time, holding, rd_y, rd_raw, x_prev,
+         liftoff, foothold, feet_w, x, u_w, last_tau, walk_time, holding, rd_y, rd_raw, x_prev,
          u_prev, feet_prev, rd_valid, tau_log, tau_logged):
     """For each world in ``worlds``: up to ``n_ticks`` times (controller tick, mj_step), stopping before a
     step at or past the world's next scenario event; ``done[k]`` gets the ticks run. Where
@@ -115,7 +115,7 @@ def _run(step_fn, clock, worlds, n_ticks, first_bare, done, addr, next_event, si
             else:
                 _leg_tick(i, qp, qv, qb, geo, ctl_par, gait_par, flags, kp, kd, com_b, inertia_inv, mass,
                           rd_a, rd_clip, phase, seg_stance, stance, hold, held, dur_swing, liftoff, foothold,
-                          ground_z, feet_w, x, u_w, last_tau, walk_time, holding, rd_y, rd_raw, x_prev,
+                          feet_w, x, u_w, last_tau, walk_time, holding, rd_y, rd_raw, x_prev,
                           u_prev, feet_prev, rd_valid, tau)
             t1 = _now(clock, ts)
             for j in range(12):
@@ -240,7 +240,7 @@ class FusedLegLoop:
         ctl.x = np.array(ctl.x, dtype=float)
         ctl.last_tau = np.array(ctl.last_tau, dtype=float)
         ctl._holding = np.array(ctl._holding, dtype=np.bool_)
-        for name in ("liftoff_w", "foothold_w", "ground_z", "walk_time"):  # updated in place by numpy too
+        for name in ("liftoff_w", "foothold_w", "walk_time"):  # updated in place by numpy too
             a = getattr(ctl, name)
             if not (a.flags.c_contiguous and a.flags.writeable and a.dtype == np.float64):
                 setattr(ctl, name, np.array(a, dtype=float))
@@ -283,7 +283,7 @@ class FusedLegLoop:
              self.timers, self.geo, self.ctl_par, self.gait_par, self.flags, self.kp, self.kd,
              self.com_b, self.inertia_inv, float(ctl.mass), rd_a, rd_clip,
              gait.phase, gait.segment_stance, gait.stance, gait.hold, gait.held,
-             np.ascontiguousarray(gait._dur_swing, dtype=float), ctl.liftoff_w, ctl.foothold_w, ctl.ground_z,
+             np.ascontiguousarray(gait._dur_swing, dtype=float), ctl.liftoff_w, ctl.foothold_w,
              ctl.feet_w, ctl.x, np.ascontiguousarray(ctl.u_w, dtype=float), ctl.last_tau, ctl.walk_time,
              ctl._holding, rd_y, rd_raw, x_prev, u_prev, feet_prev, rd_valid, self.tau_log, self.tau_logged)
 

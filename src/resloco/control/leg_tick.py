@@ -23,7 +23,7 @@ def _wrap(a):
 
 @njit(cache=True)
 def _leg_tick(i, qp, qv, qb, geo, ctl_par, gait_par, flags, kp, kd, com_b, inertia_inv, mass, rd_a,
-              rd_clip, phase, seg_stance, stance, hold, held, dur_swing, liftoff, foothold, ground_z,
+              rd_clip, phase, seg_stance, stance, hold, held, dur_swing, liftoff, foothold,
               feet_w, x, u_w, last_tau, walk_time, holding, rd_y, rd_raw, x_prev, u_prev, feet_prev,
               rd_valid, tau_out):
     """One 1 kHz controller tick of world i (not an MPC tick): Controller.step without _plan_and_solve."""
@@ -31,7 +31,7 @@ def _leg_tick(i, qp, qv, qb, geo, ctl_par, gait_par, flags, kp, kd, com_b, inert
                                                            ctl_par[4], ctl_par[5])
     t_stance, t_swing, settle_tilt, settle_max = gait_par[0], gait_par[1], gait_par[2], gait_par[3]
     stand_gait, has_rd, compensate, stance_bias = flags[0], flags[1], flags[2], flags[3]
-    thigh, calf, foot_r, frictionloss = geo[0], geo[1], geo[2], geo[3]
+    thigh, calf, frictionloss = geo[0], geo[1], geo[3]
     # ---- ground-truth state (RobotState.from_mujoco)
     w, qx, qy, qz = qp[3], qp[4], qp[5], qp[6]
     R = np.empty((3, 3))
@@ -174,15 +174,13 @@ def _leg_tick(i, qp, qv, qb, geo, ctl_par, gait_par, flags, kp, kd, com_b, inert
             switched[leg] = new != stance[i, leg]
             stance[i, leg] = new
     for leg in range(4):
-        if switched[leg] and not stance[i, leg]:  # lift-off: the ground is where the foot stood
-            ground_z[i, leg] = feet_w[i, leg, 2] - foot_r
+        if switched[leg] and not stance[i, leg]:  # lift-off
             for j in range(3):
                 liftoff[i, leg, j] = feet_w[i, leg, j]
     hld = hold[i] > 1e-9
     holding[i] = hld
     if hld:
         for leg in range(4):
-            ground_z[i, leg] = feet_w[i, leg, 2] - foot_r
             for j in range(3):
                 liftoff[i, leg, j] = feet_w[i, leg, j]
     # ---- leg torques (Controller._leg_torques)
