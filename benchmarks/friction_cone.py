@@ -22,11 +22,13 @@ MU = 0.5
 def threshold(cone: str, angle: float) -> float:
     w = WorldConfig()
     r, solimp = go1.FOOT_RADIUS, " ".join(str(v) for v in w.foot_solimp)
+    solref = " ".join(str(v) for v in w.foot_solref)
     xml = f"""<mujoco><option cone="{cone}" impratio="{w.impratio}" timestep="0.001"/><worldbody>
       <geom type="plane" size="5 5 0.1" friction="{MU} 0.005 0.0001"/>
       <body pos="0.013 0.027 {r}"><joint type="slide" axis="1 0 0"/><joint type="slide" axis="0 1 0"/>
         <joint type="slide" axis="0 0 1"/>
-        <geom type="sphere" size="{r}" mass="1" priority="1" friction="{MU} 0.005 0.0001" solimp="{solimp}"/>
+        <geom type="sphere" size="{r}" mass="1" priority="1" friction="{MU} 0.005 0.0001" solimp="{solimp}"
+              solref="{solref}"/>
       </body></worldbody></mujoco>"""
     m = mujoco.MjModel.from_xml_string(xml)
     g = -m.opt.gravity[2]

@@ -266,3 +266,38 @@ def _pid(_):
 
     time.sleep(0.05)
     return os.getpid()
+
+
+def test_learning_curves_are_averaged_over_seeds_and_timed_to_90_percent(tmp_path):
+    """Two synthetic seeds of one variant: the mean's final value, its range, the steps at which the mean
+    first reaches 90 % of it, and the validation success at the end."""
+    from resloco.experiments.learning import find_runs, learning_experiment, smooth, steps_to_fraction
+    from resloco.learn.curves import write_curve
+
+    np.testing.assert_allclose(smooth(np.array([1.0, 3.0, 5.0, 7.0]), 2), [1.0, 2.0, 4.0, 6.0])
+    assert steps_to_fraction(np.arange(5.0), np.array([0.0, 0.5, 0.95, 1.0, 1.0])) == 2.0
+    assert steps_to_fraction(np.arange(3.0), np.zeros(3)) is None
+    for seed, scale in ((0, 1.0), (1, 0.8)):
+        rows = [{"iteration": i, "policy_steps": (i + 1) * 1000, "tracking_reward": scale * min(1.0, i / 50),
+                 "val_success": 0.5 + 0.1 * seed if i == 99 else ""} for i in range(100)]
+        (tmp_path / "runs" / "phase" / f"seed{seed}").mkdir(parents=True)
+        write_curve(str(tmp_path / "runs" / "phase" / f"seed{seed}" / "curve.csv"), rows)
+    assert list(find_runs(str(tmp_path / "runs"))) == ["phase"]
+    res = learning_experiment(str(tmp_path / "out"), root=str(tmp_path / "runs"), verbose=False)["phase"]
+    assert res["seeds"] == 2 and res["final"] == pytest.approx(0.9)
+    assert (res["final_low"], res["final_high"]) == (pytest.approx(0.8), pytest.approx(1.0))
+    # the smoothed mean reaches 0.81 at about iteration 45 + the 10-iteration lag / 2
+    assert 45_000 < res["steps_to_90"] < 55_000
+    assert res["val_success_end_mean"] == pytest.approx(0.55)
+    assert "| phase | 2 |" in (tmp_path / "out" / "learning.md").read_text()
+    assert (tmp_path / "out" / "fig7.png").stat().st_size > 0
+    with pytest.raises(ValueError, match="no training runs"):
+        learning_experiment(str(tmp_path / "out2"), root=str(tmp_path / "none"), verbose=False)
+
+
+def test_learning_quick_mode_trains_and_writes_its_table(tmp_path):
+    from resloco.cli import main
+
+    out = tmp_path / "learning"
+    assert main(["experiment", "learning", "--quick", "--controllers", "phase", "--out", str(out)]) == 0
+    assert "| phase | 2 |" in (out / "learning.md").read_text() and (out / "fig7.png").stat().st_size > 0

@@ -142,7 +142,7 @@ def test_reward_terms_against_a_hand_computation(c_foothold):
     np.testing.assert_allclose(rew.numpy(), per_s * 0.01, rtol=1e-5)
     assert np.abs(ctl.dp_res_h).max() > 0.01  # the held residuals are in force, so the term counts
     assert np.all(rew.numpy() > 0)
-    failed = env._reward(st, np.array([True, False]))
+    failed = env._reward(st, np.array([True, False]), np.zeros(2, dtype=bool))
     assert failed[0] == cfg.r_fail and failed[1] == pytest.approx(per_s[1] * 0.01, rel=1e-5)
 
 

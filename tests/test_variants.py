@@ -20,7 +20,7 @@ from resloco.sim.randomize import RandomizationRanges
 from resloco.sim.world import WorldConfig
 
 FLAT = RandomizationRanges(terrain_kinds=("flat",), terrain_probs=(1.0,))
-SIZES = {"res-all": 16, "fpos-phase": 16, "phase": 4, "fpos-phase-dynRL": 22, "jpos-dynRL": 18}
+SIZES = {"res-all": 16, "fpos-phase": 16, "phase": 4, "fpos-phase-dynRL": 22, "jpos-dynRL": 18, "baseline-RL": 12}
 
 
 def test_action_sizes_parts_and_bounds():
@@ -28,8 +28,8 @@ def test_action_sizes_parts_and_bounds():
     space = VARIANTS["jpos-dynRL"].actions
     a = np.linspace(-3.0, 3.0, 2 * space.size).reshape(2, space.size)
     parts = space.split(a)
-    assert set(parts) == {"footholds", "phase", "dynamics", "joints"}
-    assert not parts["footholds"].any() and not parts["phase"].any()  # absent parts are zero
+    assert set(parts) == {"footholds", "phase", "dynamics", "joints", "targets"}
+    assert not parts["footholds"].any() and not parts["phase"].any() and not parts["targets"].any()  # absent: 0
     assert parts["dynamics"].shape == (2, 6) and parts["joints"].shape == (2, 12)
     assert np.abs(np.concatenate([parts["dynamics"], parts["joints"]], axis=1)).max() == 1.0  # clipped
     np.testing.assert_array_equal(parts["dynamics"], np.clip(a[:, 0:6], -1, 1))
@@ -85,7 +85,7 @@ def test_joint_position_residuals_reach_the_leg_torques():
     np.testing.assert_allclose(tau1 - tau0, JOINT_KP * JOINT_SCALE * dq, atol=1e-9)
 
 
-@pytest.mark.parametrize("variant", ["phase", "fpos-phase-dynRL", "jpos-dynRL"])
+@pytest.mark.parametrize("variant", ["phase", "fpos-phase-dynRL", "jpos-dynRL", "baseline-RL"])
 def test_smoke_training_of_each_variant_resumes_and_runs_as_its_controller(tmp_path, variant):
     cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=1, ranges=FLAT, variant=variant),
                       ppo=PPOConfig(num_steps_per_env=6, critic_warmup=0), iterations=1, workers=1,

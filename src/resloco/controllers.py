@@ -77,18 +77,29 @@ def make_controller(name: str, num_envs: int, cfg: ControllerConfig = Controller
     """The named controller. res-all carries its π_RF as ``ctl.footstep_policy`` (the episode runner
     feeds it at 100 Hz), res-const its constant residual, a learned baseline its policy (and, for the
     dynRL variants, an :class:`ActionResidual` as ``ctl.rd``); the others have ``footstep_policy = None``.
+    baseline-RL is no :class:`Controller` but an :class:`~resloco.control.end_to_end.EndToEndController`
+    with the same interface, carrying its policy the same way.
     ``ctl.action_space`` says how the policy's action reaches the controller (:func:`apply_action`)."""
     check_controller(name)
     check_rd(rd, rd_source)
+    if name in LEARNED_BASELINES:
+        path = policy or default_policy(name)
+        if not Path(path).exists():
+            raise ValueError(f"controller {name!r} needs a policy: {path!r} does not exist; train one with "
+                             f"`resloco train --env.variant {name}` or pass --policy")
+    if name in LEARNED_BASELINES and VARIANTS[name].end_to_end:
+        from resloco.control.end_to_end import EndToEndController
+        from resloco.learn.estimator import EndToEndPolicy
+
+        e2e = EndToEndController(num_envs, cfg)
+        e2e.action_space = VARIANTS[name].actions
+        e2e.footstep_policy = EndToEndPolicy(path, num_envs, e2e)
+        return e2e
     ctl = Controller(num_envs, cfg)
     ctl.footstep_policy = None
     ctl.action_space = VARIANTS["res-all"].actions
     if name in LEARNED_BASELINES:  # rd is the variant's own: none, or the policy's dynamics action
         v = VARIANTS[name]
-        path = policy or default_policy(name)
-        if not Path(path).exists():
-            raise ValueError(f"controller {name!r} needs a policy: {path!r} does not exist; train one with "
-                             f"`resloco train --env.variant {name}` or pass --policy")
         ctl.action_space = v.actions
         ctl.footstep_policy = PolicyFootstepResidual(path, num_envs, expected=v.actions.size)
         ctl.rd = ActionResidual(num_envs) if v.rd == "action" else None

@@ -21,7 +21,7 @@ from resloco.learn.fit_rd import FitConfig
 from resloco.sim.terrain import TERRAIN_KINDS, TerrainConfig
 from resloco.sim.world import WorldConfig
 
-EXPERIMENTS = ("nominal", "robustness", "sweep", "rd-compare", "factors", "ablation", "weights", "ood")
+EXPERIMENTS = ("nominal", "robustness", "sweep", "rd-compare", "factors", "ablation", "weights", "ood", "learning")
 BENCHES = ("control", "train", "eval")
 
 
@@ -131,13 +131,16 @@ class Experiment:
 
     name: tyro.conf.Positional[Literal[EXPERIMENTS]]
     """nominal | robustness (Table II, Fig. 4) | sweep | rd-compare | factors | ablation (Table III) |
-    weights (Fig. 5) | ood (Fig. 6)."""
+    weights (Fig. 5) | ood (Fig. 6) | learning (Fig. 7, from the training runs under --runs)."""
     controllers: str | None = None
     """Comma-separated controller[:rd[:estimator]], e.g. res-all:learned:kf (default: the experiment's)."""
     episodes: int | None = None
     """Episodes per cell: factors (default 50), ablation (100), weights (10), ood (20)."""
     quick: bool = False
-    """ablation, weights, ood: 4 episodes of 3 s per cell (a check that the protocol runs)."""
+    """ablation, weights, ood: 4 episodes of 3 s per cell; learning: two tiny trainings each of res-all and
+    phase (a check that the protocol runs)."""
+    runs: str = "checkpoints/learning"
+    """learning: the folder of the training runs, RUNS/VARIANT/seedK (one ``resloco train --out`` each)."""
     jobs: int = 2
     """ablation, weights, ood: processes."""
     ray: str | None = None

@@ -133,14 +133,22 @@ def cmd_experiment(a) -> int:
             ab.weights_experiment(out, controllers=tuple(names or ("vanilla-mpc", "res-all")), episodes=n,
                                   policies=extra, jobs=a.jobs, duration=duration, ray=a.ray)
     elif a.name == "ood":
-        from resloco.experiments.ood import OOD_CONTROLLERS, ood_experiment
+        from resloco.experiments.ood import ood_experiment
 
         n = (4 if a.quick else 20) if a.episodes is None else a.episodes
         if n < 1 or a.jobs < 1:
             raise ValueError(f"--episodes {n} and --jobs {a.jobs} must be >= 1")
-        ood_experiment(out, controllers=tuple(_names(a.controllers) or OOD_CONTROLLERS), episodes=n,
+        ood_experiment(out, controllers=_names(a.controllers), episodes=n,
                        policy=a.policy, jobs=a.jobs, duration=3.0 if a.quick else _positive(a.duration, "--duration"),
                        ray=a.ray)
+    elif a.name == "learning":
+        from resloco.experiments.learning import learning_experiment
+        from resloco.residual.variants import check_variant
+
+        names = _names(a.controllers)
+        for n in names or ():
+            check_variant(n)
+        learning_experiment(out, root=a.runs, variants=names, quick=a.quick)
     else:
         from resloco.experiments.sweep import sweep_experiment
 

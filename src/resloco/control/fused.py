@@ -152,6 +152,8 @@ def unsupported(ctl, state_source: str = "truth") -> str | None:
     """Why the compiled loop cannot run this controller (None: it can)."""
     if c_functions() is None:
         return "MuJoCo's shared library was not found next to its Python package"
+    if getattr(ctl, "end_to_end", False):
+        return "an end-to-end policy's joint PD: only the model-based leg ticks are compiled"
     if state_source != "truth":
         return f"state source {state_source!r}: only the ground-truth state is compiled"
     rd = ctl.rd

@@ -20,7 +20,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from resloco.controllers import CONTROLLERS, DEFAULT_POLICY
+from resloco.controllers import DEFAULT_POLICY, available_controllers
 from resloco.experiments.episode import EpisodeConfig
 from resloco.experiments.evaluate import EVAL_CMD_RAMP, paired_against, run_variants, variant_stats
 from resloco.files import write_json, write_report
@@ -114,11 +114,12 @@ def ablation_experiment(out: str = "runs/ablation", controllers=None, episodes: 
                         cells=PAYLOAD_CELLS, policy: str | None = None, rd_checkpoint: str | None = None,
                         jobs: int = 2, trunk: float | None = None, duration: float = 10.0,
                         verbose: bool = True, ray: str | None = None) -> dict:
-    """Table III: every controller at every payload cell; cells "RMS over successful episodes (success;
+    """Table III: every controller at every payload cell (by default every one that runs here: the
+    model-based ones and each learned baseline with a shipped checkpoint); cells "RMS over successful episodes (success;
     strict)", the paper's beside, and paired comparisons against res-all where it is among them."""
 
     if controllers is None:
-        controllers = [c for c in CONTROLLERS if c != "res-all" or policy or os.path.exists(DEFAULT_POLICY)]
+        controllers = [c for c in available_controllers() if c != "res-all" or policy or os.path.exists(DEFAULT_POLICY)]
     controllers = list(controllers)
     os.makedirs(out, exist_ok=True)
     result = {}

@@ -31,6 +31,14 @@ OOD_SEED = 5000
 OOD_CONTROLLERS = ("vanilla-mpc", "res-dyn", "res-const", "res-all")
 
 
+def default_controllers() -> tuple[str, ...]:
+    """:data:`OOD_CONTROLLERS`, and the paper's end-to-end comparison, baseline-RL, once its checkpoint is
+    shipped."""
+    from resloco.controllers import available_controllers
+
+    return OOD_CONTROLLERS + tuple(c for c in ("baseline-RL",) if c in available_controllers())
+
+
 def ood_set(mass: float, n: int = 20, seed: int = OOD_SEED, duration: float = 10.0) -> list[EpisodeConfig]:
     """The n episodes with ``mass`` kg on each right thigh (the same draws for every mass)."""
     ranges = replace(RandomizationRanges(), cmd_vel=((-1.0, 1.0), (-0.5, 0.5), (-1.0, 1.0)),
@@ -53,11 +61,11 @@ def _posture(summaries: list[dict]) -> tuple[float | None, float | None]:
     return float(np.mean([s["rms_roll"] for s in ok])), float(np.mean([s["rms_pitch"] for s in ok]))
 
 
-def ood_experiment(out: str = "runs/ood", controllers=OOD_CONTROLLERS, masses=OOD_MASSES, episodes: int = 20,
+def ood_experiment(out: str = "runs/ood", controllers=None, masses=OOD_MASSES, episodes: int = 20,
                    policy: str | None = None, jobs: int = 2, duration: float = 10.0, verbose: bool = True,
                    ray: str | None = None) -> dict:
     """Every controller at every leg mass: ood.json, ood.md (the table) and fig6.png."""
-    controllers = list(controllers)
+    controllers = list(controllers or default_controllers())
     os.makedirs(out, exist_ok=True)
     cells = {}
     for mass in masses:

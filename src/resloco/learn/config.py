@@ -9,9 +9,32 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from resloco.control.controller import ControllerConfig
+from resloco.control.end_to_end import EndToEndConfig
 from resloco.residual.footstep import DP_SCALE, DPHI_SCALE
 from resloco.residual.variants import check_variant
 from resloco.sim.randomize import DISTURBANCES, Disturbances, RandomizationRanges, first_push_time
+
+
+@dataclass(frozen=True)
+class EndToEndRewards:
+    """baseline-RL's shaping terms, beside the tracking kernels, staying alive, the torque term and the
+    failure reward it shares with the residual variants (``ResidualFootstepEnv._shaping_e2e``). Per
+    second, like those: each tick earns 0.01 s of them. The weights are legged_gym's for its Go1/A1
+    flat-ground task where it has the term."""
+
+    c_vz: float = -2.0
+    """Weight of the squared vertical trunk velocity ((m/s)²)."""
+    c_rp_rate: float = -0.05
+    """Weight of the squared roll and pitch rates ((rad/s)²)."""
+    c_tilt: float = -1.0
+    """Weight of the squared horizontal part of gravity in the trunk frame (in g²): tilt."""
+    c_action_rate: float = -0.01
+    """Weight of the squared change of the action between ticks (actions in [−1, 1])."""
+    c_shin: float = -1.0
+    """Weight of a shin (calf) touching the ground (the strict fall rule's contact)."""
+    r_air_time: float = 1.0
+    """Weight of each foot's air time minus 0.5 s, at the tick it touches down, while the command is
+    above 0.1 (m/s + rad/s)."""
 
 
 @dataclass(frozen=True)
@@ -86,6 +109,10 @@ class EnvConfig:
     (:mod:`resloco.control.fused`): the same controller and physics, about 1.5x the throughput, equal to
     the numpy path to ~1e-14 after an env step but not bitwise. False runs the batched numpy loop (the
     reference)."""
+    e2e: EndToEndConfig = field(default_factory=EndToEndConfig)
+    """baseline-RL's joint PD gains and action scale (other variants ignore it)."""
+    e2e_rewards: EndToEndRewards = field(default_factory=EndToEndRewards)
+    """baseline-RL's shaping terms (other variants ignore them)."""
     variant: str = "res-all"
     """The learned controller trained (:data:`resloco.residual.variants.VARIANTS`): its action space and
     residual dynamics. The variants with a dynamics or joint action run the numpy leg loop."""
@@ -156,6 +183,12 @@ class PPOConfig:
     """Initial mean of the four phase actions (in [−1, 1] before scaling; 0.5 runs the gait 1.3x as fast).
     A fresh run's output layer starts near zero (``last_layer_scale``), so this is where it starts; 0 is
     the zero residual, i.e. res-dyn."""
+    target_init_std: float = 0.5
+    """Initial action noise of baseline-RL's joint-target actions (0.5 is 0.125 rad at the default
+    ``EndToEndConfig.action_scale``)."""
+    estimator_learning_rate: float = 1e-3
+    """Learning rate (Adam) of baseline-RL's state estimator, regressed after every PPO update for as many
+    epochs and mini-batches as PPO uses."""
     critic_warmup: int = 20
     """PPO iterations at the start in which only the critic learns (the actor stays the initial
     residual): with an untrained critic the advantages are noise."""
@@ -176,9 +209,15 @@ class PPOConfig:
             if not ok:
                 raise ValueError(f"PPO {name}={getattr(self, name)!r} is invalid; allowed: {allowed}")
 
-    def rsl_rl(self) -> dict:
+    def rsl_rl(self, estimator: bool = False) -> dict:
+        """rsl_rl's runner configuration. ``estimator``: the actor carries baseline-RL's concurrently
+        trained state estimator (:class:`~resloco.learn.estimator.EstimatorMLPModel`)."""
         model = {"class_name": "MLPModel", "hidden_dims": list(self.hidden_dims), "activation": self.activation,
                  "obs_normalization": True}
+        actor = dict(model)
+        if estimator:
+            actor.update(class_name="resloco.learn.estimator:EstimatorMLPModel",
+                         estimator_dims=list(self.hidden_dims))
         return {
             "num_steps_per_env": self.num_steps_per_env,
             "save_interval": 10**9,  # we checkpoint ourselves, atomically
@@ -193,7 +232,7 @@ class PPOConfig:
                           "use_clipped_value_loss": self.clip_value_loss,
                           "max_grad_norm": self.max_grad_norm, "schedule": self.schedule,
                           "desired_kl": self.desired_kl},
-            "actor": {**model, "distribution_cfg": {"class_name": "GaussianDistribution",
+            "actor": {**actor, "distribution_cfg": {"class_name": "GaussianDistribution",
                                                     "init_std": self.init_std}},
             "critic": dict(model),
         }

@@ -40,6 +40,7 @@ import torch
 from tensordict import TensorDict
 
 from resloco.closed_loop import ClosedLoop
+from resloco.control.end_to_end import NUM_E2E_OBS, EndToEndController, EndToEndObservation
 from resloco.control.state import RobotState
 from resloco.controllers import make_controller
 from resloco.learn.config import EnvConfig
@@ -71,14 +72,22 @@ from resloco.residual.variants import ActionResidual, apply_action, check_varian
 
 NUM_PRIVILEGED = 52
 """Size of the critic's privileged observation (:meth:`ResidualFootstepEnv._privileged`)."""
+NUM_PRIVILEGED_E2E = 20
+"""The same for baseline-RL (:meth:`ResidualFootstepEnv._privileged_e2e`)."""
 
 
+def observation_sizes(variant: str) -> tuple[int, int]:
+    """(actor, privileged) observation sizes of a learned variant: the critic sees both."""
+    if check_variant(variant).end_to_end:
+        return NUM_E2E_OBS, NUM_PRIVILEGED_E2E
+    return NUM_OBS, NUM_PRIVILEGED
 
-def obs_dict(obs) -> TensorDict:
-    """rsl_rl's observation groups for an (n, NUM_OBS + NUM_PRIVILEGED) array: the actor's ``policy``
-    is its first NUM_OBS columns, the ``critic`` sees all."""
+
+def obs_dict(obs, num_policy: int = NUM_OBS) -> TensorDict:
+    """rsl_rl's observation groups for an (n, num_policy + privileged) array: the actor's ``policy``
+    is its first ``num_policy`` columns, the ``critic`` sees all."""
     o = torch.as_tensor(obs)
-    return TensorDict({"policy": o[:, :NUM_OBS], "critic": o}, batch_size=[o.shape[0]])
+    return TensorDict({"policy": o[:, :num_policy], "critic": o}, batch_size=[o.shape[0]])
 
 
 class ResidualFootstepEnv(VecEnv):
@@ -97,7 +106,12 @@ class ResidualFootstepEnv(VecEnv):
         self._payload_pos = [self._draw_payload_pos(i) for i in range(N)]
         self.sim = BatchSim([self._world_config(p, i) for i, p in enumerate(self._params)],
                             imu_every_step=cfg.dataset_dir is not None)
-        self.ctl = make_controller("res-dyn" if v.rd == "analytic" else "vanilla-mpc", N, cfg.controller)
+        self.e2e = v.end_to_end
+        self.num_policy_obs, num_priv = observation_sizes(cfg.variant)
+        if self.e2e:
+            self.ctl = EndToEndController(N, cfg.controller, cfg.e2e)
+        else:
+            self.ctl = make_controller("res-dyn" if v.rd == "analytic" else "vanilla-mpc", N, cfg.controller)
         if v.rd == "action":
             self.ctl.rd = ActionResidual(N)
         self.ctl.joint_residual = v.actions.joints
@@ -105,18 +119,28 @@ class ResidualFootstepEnv(VecEnv):
         self.decimation = cfg.controller.decimation
         self.cmd = np.zeros((N, 3))
         self.cmd_now = np.zeros((N, 3))
-        self.obs_builder = ObservationBuilder(N)
+        self.obs_builder = EndToEndObservation(N) if self.e2e else ObservationBuilder(N)
         self.tau = np.zeros((N, 12))
-        self.obs = np.zeros((N, NUM_OBS + NUM_PRIVILEGED), dtype=np.float32)
+        self.obs = np.zeros((N, self.num_policy_obs + num_priv), dtype=np.float32)
+        self._contact = np.ones((N, 4), dtype=bool)
+        self._air_time = np.zeros((N, 4))
+        self._action_prev = np.zeros((N, self.num_actions))
+        self._action_rate = np.zeros(N)
+        self.tracking = np.zeros(N)
+        """The tracking kernels' reward of the last step per env (per second: w_lin·exp(…) + w_ang·exp(…),
+        0 on a failure), the learning curve's ``tracking_reward``."""
+        self._touchdown = np.zeros((N, 4), dtype=bool)
+        self._air_at_touchdown = np.zeros((N, 4))
         w = cfg.controller.mpc.state_weights()
         self._w = w / w.mean()
         self.dataset = None
         if cfg.dataset_dir is not None:
             self.dataset = DatasetWriter(cfg.dataset_dir, cfg.writer_id, cfg.dataset_chunk, cfg.dataset_max_samples)
         self._f_prev = np.zeros((N, 12))
-        self.loop = ClosedLoop(self.sim, self.ctl, "ground-truth", "compiled" if cfg.fused_leg_loop else "numpy",
+        self.loop = ClosedLoop(self.sim, self.ctl, "ground-truth",
+                               "compiled" if cfg.fused_leg_loop and not self.e2e else "numpy",
                                accelerometer=self.dataset is not None)
-        if cfg.fused_leg_loop and self.loop.fused is None:
+        if cfg.fused_leg_loop and not self.e2e and self.loop.fused is None:
             import warnings
 
             warnings.warn(f"compiled leg loop not used ({self.loop.why_numpy}); the numpy loop runs instead",
@@ -187,17 +211,22 @@ class ResidualFootstepEnv(VecEnv):
         self.obs_builder.reset(self.sim.qpos[:, 7:], self.sim.qvel[:, 6:], mask)
         self.tau[mask] = 0.0
         self._f_prev[mask] = 0.0
+        self._contact[mask] = True
+        self._air_time[mask] = 0.0
+        self._action_prev[mask] = 0.0
         self.episode_length_buf[torch.as_tensor(mask)] = 0
         self._compute_obs()
 
     # -------------------------------------------------------------- VecEnv API
     def get_observations(self) -> TensorDict:
-        return obs_dict(self.obs.copy())
+        return obs_dict(self.obs.copy(), self.num_policy_obs)
 
     def step(self, actions: torch.Tensor):
         N = self.num_envs
-        apply_action(self.ctl, actions.detach().cpu().numpy().astype(float), self.space, self.cfg.dp_scale,
-                     self.cfg.dphi_scale)
+        a = np.clip(actions.detach().cpu().numpy().astype(float), -1.0, 1.0)
+        self._action_rate = ((a - self._action_prev) ** 2).sum(axis=1)
+        self._action_prev = a
+        apply_action(self.ctl, a, self.space, self.cfg.dp_scale, self.cfg.dphi_scale)
         cmd = self.cmd_now = self._command()
         clock = time.perf_counter
         t_start = clock()
@@ -212,14 +241,17 @@ class ResidualFootstepEnv(VecEnv):
             ep = ((self.cfg.seed % 1_000_000) * 10**6 + np.arange(N)) * 10**6 + self._episode_count
             self.dataset.add(o_rd[k], f_hat[k], ep[k], self.episode_length_buf.numpy()[k])
         self._f_prev = f_hat
-        failed, _, out = self.loop.status(st)
+        failed, shin, out = self.loop.status(st)
         self.episode_length_buf += 1
         timeout = (self.episode_length_buf.numpy() >= self.max_episode_length) | (out & ~failed)
-        reward = self._reward(st, failed)
+        if self.e2e:
+            self._contact_step()
+        reward = self._reward(st, failed, shin)
         done = failed | timeout
         self.obs_builder.push(self.sim.qpos[:, 7:], self.sim.qvel[:, 6:])
         extras = {"time_outs": torch.from_numpy(timeout & ~failed),
-                  "log": {"/failure_rate": float(failed.mean()), "/vel_error": float(self._vel_err.mean())}}
+                  "log": {"/failure_rate": float(failed.mean()), "/vel_error": float(self._vel_err.mean()),
+                          "/tracking_reward": float(self.tracking.mean())}}
         t_reset = clock()
         if done.any():
             self.reset_envs(done)
@@ -242,22 +274,49 @@ class ResidualFootstepEnv(VecEnv):
             return self.cmd
         return self.loop.command(self.cmd, self.cfg.cmd_ramp)
 
-    def _reward(self, st: RobotState, failed: np.ndarray) -> np.ndarray:
-        x, x_ref = self.ctl.x, self.ctl.x_ref
+    def _reward(self, st: RobotState, failed: np.ndarray, shin: np.ndarray) -> np.ndarray:
         c = self.cfg
-        e = x_ref - x
-        e[:, 0:2] = 0.0  # position xy is integrated from the command; its error shows in velocity
-        e[:, 5] = 0.0
         Rz = yaw_rotation(st.rpy[:, 2])
         v_h = np.einsum("nji,nj->ni", Rz, st.v_w)
         cmd = self.cmd_now
         e_v = ((v_h[:, :2] - cmd[:, :2]) ** 2).sum(axis=1)
         e_w = (st.omega_b[:, 2] - cmd[:, 2]) ** 2
         self._vel_err = np.sqrt(e_v + e_w)
-        r = (c.w_lin * np.exp(-e_v / c.sigma_v) + c.w_ang * np.exp(-e_w / c.sigma_w) + c.r_alive
-             + c.c_state * np.linalg.norm(self._w * e, axis=1) + c.c_torque * np.linalg.norm(self.tau, axis=1)
-             + c.c_foothold * np.linalg.norm(self.ctl.dp_res_h.reshape(-1, 12), axis=1))
+        track = c.w_lin * np.exp(-e_v / c.sigma_v) + c.w_ang * np.exp(-e_w / c.sigma_w)
+        self.tracking = np.where(failed, 0.0, track)
+        r = track + c.r_alive
+        torque = c.c_torque * np.linalg.norm(self.tau, axis=1)
+        if self.e2e:
+            r = r + torque + self._shaping_e2e(st, v_h, shin)
+        else:
+            e = self.ctl.x_ref - self.ctl.x
+            e[:, 0:2] = 0.0  # position xy is integrated from the command; its error shows in velocity
+            e[:, 5] = 0.0
+            r = (r + c.c_state * np.linalg.norm(self._w * e, axis=1) + torque
+                 + c.c_foothold * np.linalg.norm(self.ctl.dp_res_h.reshape(-1, 12), axis=1))
         return np.where(failed, c.r_fail, r * c.controller.mpc_period)
+
+    def _shaping_e2e(self, st: RobotState, v_h: np.ndarray, shin: np.ndarray) -> np.ndarray:
+        """baseline-RL's shaping terms (per second, ``EndToEndRewards``), the usual ones of end-to-end
+        locomotion (legged_gym): vertical velocity, roll and pitch rates, tilt (gravity off the trunk's z
+        axis), action rate, shin contacts, and the feet's air time rewarded at touchdown (t_air − 0.5 s,
+        while the command asks to move), so that the policy steps rather than shuffles."""
+        w = self.cfg.e2e_rewards
+        g_b = -st.R_wb[:, 2, :]
+        moving = np.linalg.norm(self.cmd_now[:, :2], axis=1) + np.abs(self.cmd_now[:, 2]) > 0.1
+        air = (self._touchdown * (self._air_at_touchdown - 0.5)).sum(axis=1) * moving
+        return (w.c_vz * v_h[:, 2] ** 2 + w.c_rp_rate * (st.omega_b[:, :2] ** 2).sum(axis=1)
+                + w.c_tilt * (g_b[:, :2] ** 2).sum(axis=1) + w.c_action_rate * self._action_rate
+                + w.c_shin * shin + w.r_air_time * air)
+
+    def _contact_step(self) -> None:
+        """baseline-RL: the true foot contacts after this env step (normal force above 1 N), the feet
+        touching down now and the air time each had."""
+        contact = self.sim.foot_contact_forces()[..., 2] > 1.0
+        self._touchdown = contact & ~self._contact
+        self._air_at_touchdown = np.where(self._touchdown, self._air_time, 0.0)
+        self._air_time = np.where(contact, 0.0, self._air_time + self.cfg.controller.mpc_period)
+        self._contact = contact
 
     def timing_summary(self) -> dict:
         """The accumulated step times with the MPC's share split out (s)."""
@@ -266,8 +325,30 @@ class ResidualFootstepEnv(VecEnv):
 
     def _compute_obs(self) -> None:
         st = self.loop.state
-        self.obs[:, :NUM_OBS] = self.obs_builder.build(self._command(), st, self.ctl, self.tau)
-        self.obs[:, NUM_OBS:] = self._privileged(st)
+        k = self.num_policy_obs
+        self.obs[:, :k] = self.obs_builder.build(self._command(), st, self.ctl, self.tau)
+        self.obs[:, k:] = self._privileged_e2e(st) if self.e2e else self._privileged(st)
+
+    def _privileged_e2e(self, st: RobotState) -> np.ndarray:
+        """baseline-RL's critic inputs beyond its actor's (N, NUM_PRIVILEGED_E2E): the estimator's targets
+        first (``learn.estimator.ESTIMATE_TARGETS``), true trunk velocity in the yaw-aligned frame (3) and
+        foot contacts (4); then trunk height above the ground under it (1), friction, payload mass,
+        payload position, CoM offset (8), the push force now acting, yaw-aligned, /100 N (3), settling (1)."""
+        Rz = yaw_rotation(st.rpy[:, 2])
+        v_h = np.einsum("nji,nj->ni", Rz, st.v_w)
+        return np.concatenate([v_h, self._contact.astype(float), *self._world_facts(st, Rz),
+                               (self.ctl.gait.hold > 1e-9)[:, None].astype(float)], axis=1).astype(np.float32)
+
+    def _world_facts(self, st: RobotState, Rz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What the simulator knows of the world: trunk height above the ground under it (N, 1); friction,
+        payload mass, payload position, CoM offset (N, 8); the push force now acting, yaw-aligned, /100 N
+        (N, 3)."""
+        worlds = self.sim.worlds
+        ground = np.array([w.cfg.terrain.height_at_point(float(p[0]), float(p[1])) for w, p in zip(worlds, st.p_w)])
+        push = np.array([w.data.xfrc_applied[w.trunk_id, :3] for w in worlds])
+        par = np.array([(p.friction, p.payload_mass, *pos, *p.com_offset)
+                        for p, pos in zip(self._params, self._payload_pos)])
+        return (st.p_w[:, 2] - ground)[:, None], par, np.einsum("nji,nj->ni", Rz, push) / 100.0
 
     def _privileged(self, st: RobotState) -> np.ndarray:
         """The critic's extra inputs (N, NUM_PRIVILEGED): true trunk velocity in the yaw-aligned frame (3),
@@ -276,18 +357,14 @@ class ResidualFootstepEnv(VecEnv):
         gets (12), the foothold residuals and phase residuals in force (16), the planned footholds' height
         relative to the trunk (4), the MPC weights (w_p, w_φ, w_v, w_ω) (4), settling (1)."""
         N = self.num_envs
-        ctl, worlds = self.ctl, self.sim.worlds
+        ctl = self.ctl
         Rz = yaw_rotation(st.rpy[:, 2])
         v_h = np.einsum("nji,nj->ni", Rz, st.v_w)
-        ground = np.array([w.cfg.terrain.height_at_point(float(p[0]), float(p[1])) for w, p in zip(worlds, st.p_w)])
-        push = np.array([w.data.xfrc_applied[w.trunk_id, :3] for w in worlds])
-        push_h = np.einsum("nji,nj->ni", Rz, push) / 100.0
-        par = np.array([(p.friction, p.payload_mass, *pos, *p.com_offset)
-                        for p, pos in zip(self._params, self._payload_pos)])
+        height, par, push_h = self._world_facts(st, Rz)
         q = ctl.mpc.Q
         w = np.c_[q[:, 0], q[:, 3], q[:, 6], q[:, 9]]
         out = np.concatenate([
-            v_h, (st.p_w[:, 2] - ground)[:, None], par, push_h, ctl.f_res,
+            v_h, height, par, push_h, ctl.f_res,
             ctl.dp_res_h.reshape(N, 12), ctl.dphi_res, ctl.foothold_w[..., 2] - st.p_w[:, 2:3], w,
             (ctl.gait.hold > 1e-9)[:, None].astype(float),
         ], axis=1)

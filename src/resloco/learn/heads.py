@@ -31,10 +31,11 @@ def shift_phase_bias(actor, shift: float, phase: slice | None) -> None:
         last_linear(actor).bias[phase] += shift
 
 
-def set_phase_std(actor, std: float, phase: slice | None) -> None:
-    """Set the action noise of the phase actions (None: nothing)."""
-    if phase is None:
+def set_action_std(actor, std: float, part: slice | None) -> None:
+    """Set the action noise of one part of the action, e.g. the phase actions (None: nothing)."""
+    if part is None:
         return
+    phase = part
     d = actor.distribution
     with torch.no_grad():
         if hasattr(d, "std_param"):

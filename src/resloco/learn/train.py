@@ -20,7 +20,7 @@ from resloco.files import atomic_write, git_revision, write_json
 from resloco.learn.config import ROLLOUTS, CurriculumConfig, PPOConfig, TrainConfig  # noqa: F401 - re-exported
 from resloco.learn.curves import load_config, plot_curve, read_curve, write_curve
 from resloco.learn.env import ResidualFootstepEnv, obs_dict
-from resloco.learn.heads import last_linear, set_phase_std, shift_phase_bias, small_last_layer
+from resloco.learn.heads import last_linear, set_action_std, shift_phase_bias, small_last_layer
 from resloco.learn.workers import ParallelEnv, collect, cpu_since
 from resloco.residual.variants import ActionSpace, check_variant
 
@@ -39,8 +39,11 @@ class _EpisodeStats:
         self.fails = 0
         self.dones = 0
         self.steps = 0
+        self.tracking = 0.0
 
-    def update(self, rew, done, timeout) -> None:
+    def update(self, rew, done, timeout, tracking: float = float("nan")) -> None:
+        """One env step of every env; ``tracking`` the step's mean tracking reward over the envs."""
+        self.tracking += tracking * len(rew)
         self.steps += len(rew)
         self.ret += rew
         self.len += 1
@@ -56,8 +59,10 @@ class _EpisodeStats:
         out = {"mean_return": float(np.mean(self.done_ret)) if self.done_ret else float("nan"),
                "mean_episode_length": float(np.mean(self.done_len)) if self.done_len else float("nan"),
                "failure_rate": self.fails / max(self.dones, 1),
-               "falls_per_step": self.fails / max(self.steps, 1)}
+               "falls_per_step": self.fails / max(self.steps, 1),
+               "tracking_reward": self.tracking / max(self.steps, 1)}
         self.done_ret, self.done_len, self.fails, self.dones, self.steps = [], [], 0, 0, 0
+        self.tracking = 0.0
         return out
 
 
@@ -73,7 +78,8 @@ class _StatsEnv:
 
     def step(self, actions):
         obs, rew, done, extras = self.env.step(actions)
-        self.stats.update(rew.numpy(), done.numpy(), extras["time_outs"].numpy())
+        self.stats.update(rew.numpy(), done.numpy(), extras["time_outs"].numpy(),
+                          extras.get("log", {}).get("/tracking_reward", float("nan")))
         return obs, rew, done, extras
 
     def rollout(self, actor, critic, num_steps: int) -> dict:
@@ -83,7 +89,7 @@ class _StatsEnv:
         else:
             out = collect(self.env, actor, critic, num_steps)
         for t in range(num_steps):
-            self.stats.update(out["rewards"][t], out["dones"][t], out["time_outs"][t])
+            self.stats.update(out["rewards"][t], out["dones"][t], out["time_outs"][t], float(out["tracking"][t].mean()))
         return out
 
 
@@ -132,7 +138,10 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
 
     cfg_run = _replace(cfg, env=_replace(cfg.env, level=level))
     env = _StatsEnv(make_env(cfg_run))
-    runner = OnPolicyRunner(env, cfg.ppo.rsl_rl(), log_dir=None, device="cpu")
+    e2e = check_variant(cfg.env.variant).end_to_end
+    runner = OnPolicyRunner(env, cfg.ppo.rsl_rl(estimator=e2e), log_dir=None, device="cpu")
+    est_opt = (torch.optim.Adam(runner.alg.actor.estimator.parameters(), lr=cfg.ppo.estimator_learning_rate)
+               if e2e else None)
     env.obs_now = env.get_observations()
     start = 0
     if resume:
@@ -148,7 +157,7 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
                 g["lr"] = cfg.ppo.learning_rate
             runner.alg.learning_rate = cfg.ppo.learning_rate
         if phase_std is not None:
-            set_phase_std(runner.alg.actor, phase_std, phase)
+            set_action_std(runner.alg.actor, phase_std, phase)
         if reset_head:
             last_linear(runner.alg.actor).reset_parameters()
             small_last_layer(runner.alg.actor, cfg.ppo.last_layer_scale)
@@ -157,9 +166,10 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
     else:
         small_last_layer(runner.alg.actor, cfg.ppo.last_layer_scale)
         if cfg.ppo.phase_init_std is not None:
-            set_phase_std(runner.alg.actor, cfg.ppo.phase_init_std, phase)
+            set_action_std(runner.alg.actor, cfg.ppo.phase_init_std, phase)
         if cfg.ppo.phase_init_bias:
             shift_phase_bias(runner.alg.actor, cfg.ppo.phase_init_bias, phase)
+        set_action_std(runner.alg.actor, cfg.ppo.target_init_std, parts.get("targets"))
     if freeze_hidden:
         last = last_linear(runner.alg.actor)
         for m in runner.alg.actor.mlp.modules():
@@ -193,7 +203,7 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
         for it in range(start, cfg.iterations):
             t_it = time.time()
             losses = _iteration(runner, env, cfg.ppo.num_steps_per_env, freeze_actor=it < warm_until,
-                                rollout=cfg.rollout, parts=parts)
+                                rollout=cfg.rollout, parts=parts, estimator_opt=est_opt)
             stats = env.stats.pop()
             dt = time.time() - t_it
             hazard = stats.pop("falls_per_step") * cfg.env.episode_length
@@ -263,13 +273,15 @@ def _previous_gamma(out: str) -> float | None:
 
 
 def _iteration(runner, env, num_steps: int, freeze_actor: bool = False, rollout: str = "sync",
-               parts: dict[str, slice] = ActionSpace().slices()) -> dict:
+               parts: dict[str, slice] = ActionSpace().slices(), estimator_opt=None) -> dict:
     """One PPO iteration: collect num_steps per env, then update (rsl_rl's algorithm, our loop). With
     ``freeze_actor`` the actor's network and action noise get no gradient (the critic learns; the
     observation normaliser keeps its statistics). ``rollout``: ``sync`` steps the envs from
     here (rsl_rl's ``act`` / ``process_env_step`` at every step); ``async`` has the workers run the whole
     rollout with copies of the actor and critic (``workers.collect``) and then replays it into rsl_rl's
-    storage through the same ``process_env_step`` (time-out bootstrap included)."""
+    storage through the same ``process_env_step`` (time-out bootstrap included). ``estimator_opt``: the
+    actor has a state estimator (baseline-RL); after the PPO update it is regressed on the rollout
+    (:func:`~resloco.learn.estimator.fit_estimator`) with this optimizer."""
     alg = runner.alg
     alg.train_mode()
     obs = env.obs_now
@@ -279,14 +291,14 @@ def _iteration(runner, env, num_steps: int, freeze_actor: bool = False, rollout:
             tr = alg.transition
             for t in range(num_steps):
                 tr.hidden_states = (alg.actor.get_hidden_state(), alg.critic.get_hidden_state())
-                tr.observations = obs_dict(r["obs"][t])
+                tr.observations = obs_dict(r["obs"][t], env.num_policy_obs)
                 tr.actions = torch.from_numpy(r["actions"][t])
                 tr.values = torch.from_numpy(r["values"][t])
                 tr.actions_log_prob = torch.from_numpy(r["log_prob"][t])
                 tr.distribution_params = tuple(torch.from_numpy(p[t]) for p in r["dist"])
                 alg.process_env_step(None, torch.from_numpy(r["rewards"][t]), torch.from_numpy(r["dones"][t]),
                                      {"time_outs": torch.from_numpy(r["time_outs"][t])})
-            obs = obs_dict(r["last_obs"])
+            obs = obs_dict(r["last_obs"], env.num_policy_obs)
         else:
             for _ in range(num_steps):
                 actions = alg.act(obs)
@@ -307,12 +319,20 @@ def _iteration(runner, env, num_steps: int, freeze_actor: bool = False, rollout:
     finally:
         for p, t in zip(params, trainable):
             p.requires_grad_(t)
+    if estimator_opt is not None:
+        from resloco.learn.estimator import ESTIMATE_TARGETS, fit_estimator
+
+        k = env.num_policy_obs
+        targets = batch.observations["critic"][:, k:][:, ESTIMATE_TARGETS]
+        losses.update(fit_estimator(alg.actor, estimator_opt, batch.observations["policy"].clone(),
+                                    targets.clone(), alg.num_learning_epochs, alg.num_mini_batches))
     losses["update_s"] = time.perf_counter() - t_update
     losses.update(_update_stats(alg, batch, parts))
     return losses
 
 
-STD_COLUMNS = {"footholds": "std_foothold", "phase": "std_phase", "dynamics": "std_dynamics", "joints": "std_joints"}
+STD_COLUMNS = {"footholds": "std_foothold", "phase": "std_phase", "dynamics": "std_dynamics", "joints": "std_joints",
+               "targets": "std_targets"}
 """The curve's column for the mean action noise of each part of the action (``ActionSpace.PARTS``)."""
 
 

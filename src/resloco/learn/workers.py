@@ -24,7 +24,7 @@ import torch
 from tensordict import TensorDict
 
 from resloco.learn.config import EnvConfig
-from resloco.learn.env import ResidualFootstepEnv, obs_dict
+from resloco.learn.env import ResidualFootstepEnv, obs_dict, observation_sizes
 from resloco.parallel import init_ray, ray_dead_errors
 from resloco.residual.variants import check_variant
 
@@ -100,13 +100,14 @@ def collect(env, actor, critic, num_steps: int) -> dict:
     and values from ``critic``; return the rollout as numpy arrays with a leading time axis: ``obs``
     (the observation each action was taken in), ``actions``, ``values`` (T, n, 1), ``log_prob`` (T, n),
     ``dist`` (the distribution's parameters, e.g. mean and std), ``rewards``, ``dones``, ``time_outs``,
+    ``tracking`` (the env's tracking reward of each step),
     and ``last_obs`` (the observation after the last step, for the bootstrap). ``env.obs`` goes on from
     where it was. The policy's time goes into ``env.timing["policy_s"]``."""
     o = env.get_observations()
     n = o.batch_size[0]
     out = {"obs": np.empty((num_steps, *o["critic"].shape), np.float32),
            "rewards": np.empty((num_steps, n), np.float32), "dones": np.empty((num_steps, n), bool),
-           "time_outs": np.empty((num_steps, n), bool)}
+           "time_outs": np.empty((num_steps, n), bool), "tracking": np.zeros((num_steps, n), np.float32)}
     cols: dict[str, list] = {"actions": [], "values": [], "log_prob": [], "dist": []}
     policy_s = 0.0
     with torch.inference_mode():
@@ -123,6 +124,7 @@ def collect(env, actor, critic, num_steps: int) -> dict:
             out["rewards"][t] = rew.numpy()
             out["dones"][t] = done.numpy()
             out["time_outs"][t] = extras["time_outs"].numpy()
+            out["tracking"][t] = env.tracking
     for k in ("actions", "values", "log_prob"):
         out[k] = torch.stack(cols[k]).numpy()
     out["dist"] = tuple(torch.stack(p).numpy() for p in zip(*cols["dist"]))
@@ -180,6 +182,7 @@ class ParallelEnv(VecEnv):
         self.cfg = cfg
         self.num_envs = cfg.num_envs
         self.num_actions = check_variant(cfg.variant).actions.size
+        self.num_policy_obs = observation_sizes(cfg.variant)[0]
         self.max_episode_length = cfg.episode_length
         self.device = device
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)
@@ -295,7 +298,7 @@ class ParallelEnv(VecEnv):
 
     # -------------------------------------------------------------- VecEnv API
     def get_observations(self) -> TensorDict:
-        return obs_dict(self.obs.copy())
+        return obs_dict(self.obs.copy(), self.num_policy_obs)
 
     def step(self, actions: torch.Tensor):
         a = actions.detach().cpu().numpy()

@@ -9,10 +9,12 @@ parts its action space has, in this order:
   residual term instead of the analytic residual: v̇ (3, world frame, times ``DYN_SCALE[:3]`` m/s²)
   and ω̇ (3, body frame, times ``DYN_SCALE[3:]`` rad/s²), held from one MPC tick to the next;
 - joints (12): joint-position residuals δq (times ``JOINT_SCALE`` rad) added to the leg controller's
-  targets: a joint PD term ``JOINT_KP``·δq on every leg, swing and stance.
+  targets: a joint PD term ``JOINT_KP``·δq on every leg, swing and stance;
+- targets (12): baseline-RL's joint-position targets around the standing pose, tracked by joint PD
+  (:mod:`resloco.control.end_to_end`); the variant has no model-based controller under it.
 
 A part the space lacks is zero, so the zero action is the variant's nominal controller: res-dyn for
-res-all, vanilla-mpc for the others. :func:`apply_action` is the one place an action reaches the
+res-all, vanilla-mpc for the other residual variants, standing still for baseline-RL. :func:`apply_action` is the one place an action reaches the
 controller, in training, evaluation and deployment alike.
 """
 
@@ -41,8 +43,9 @@ class ActionSpace:
     phase: bool = True
     dynamics: bool = False
     joints: bool = False
+    targets: bool = False
 
-    PARTS = (("footholds", 12), ("phase", 4), ("dynamics", 6), ("joints", 12))
+    PARTS = (("footholds", 12), ("phase", 4), ("dynamics", 6), ("joints", 12), ("targets", 12))
 
     @property
     def size(self) -> int:
@@ -76,11 +79,13 @@ class ActionSpace:
 @dataclass(frozen=True)
 class Variant:
     """A learned controller: its action space and the residual dynamics its MPC gets (``analytic``: the
-    filtered analytic residual; ``action``: the policy's dynamics part; None: none)."""
+    filtered analytic residual; ``action``: the policy's dynamics part; None: none). ``end_to_end``: no
+    MPC at all; the policy drives the joints (baseline-RL)."""
 
     actions: ActionSpace
     rd: str | None
     doc: str
+    end_to_end: bool = False
 
 
 VARIANTS = {
@@ -91,6 +96,9 @@ VARIANTS = {
                                 "footholds, phase and the RL dynamics residual"),
     "jpos-dynRL": Variant(ActionSpace(footholds=False, phase=False, dynamics=True, joints=True), "action",
                           "joint-position residuals and the RL dynamics residual (after Chen et al.), fixed gait"),
+    "baseline-RL": Variant(ActionSpace(footholds=False, phase=False, targets=True), None,
+                           "end-to-end joint targets with a concurrently trained state estimator (after Ji et al.)",
+                           end_to_end=True),
 }
 """The learned variants by name: π_RF's res-all and the paper's learned baselines."""
 
@@ -125,8 +133,12 @@ class ActionResidual:
 
 def apply_action(ctl, a: np.ndarray, space: ActionSpace, dp_scale=DP_SCALE, dphi_scale: float = DPHI_SCALE) -> None:
     """Hand a learned variant's action (N, space.size) to the controller: footstep residuals, the RL
-    dynamics residual (``ctl.rd``, an :class:`ActionResidual`) and joint-position residuals."""
+    dynamics residual (``ctl.rd``, an :class:`ActionResidual`) and joint-position residuals; or
+    baseline-RL's joint targets to its :class:`~resloco.control.end_to_end.EndToEndController`."""
     parts = space.split(a)
+    if space.targets:
+        ctl.set_joint_targets(parts["targets"])
+        return
     ctl.set_footstep_residual(*scale_action(np.concatenate([parts["footholds"], parts["phase"]], axis=1),
                                             dp_scale, dphi_scale))
     if space.dynamics:

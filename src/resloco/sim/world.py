@@ -2,7 +2,8 @@
 
 Adjustments to the shipped model (``docs/design.md``): 1 kHz physics, motor limits clipped to the real
 Go1 (23.7 N m hip/thigh, 35.55 N m knee), stiffer foot contact (the shipped ``solimp`` lets a foot sink
-~2 cm and the calf carry load), pyramidal friction cones. A ``payload`` body is welded to the trunk at a
+~2 cm and the calf carry load; a stiffer ``solref`` keeps a loaded foot within a millimetre), elliptic
+friction cones. A ``payload`` body is welded to the trunk at a
 given position; its mass is zero until :meth:`World.attach_payload` sets it, so a payload can appear at
 any time without recompiling. Negative payload mass (Table I allows −1 kg) lightens the trunk instead.
 """
@@ -72,6 +73,14 @@ class WorldConfig:
     a load no training episode has (Table I's payload sits on the trunk), for the out-of-distribution
     test; the controller's model does not know them."""
     foot_solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
+    """MuJoCo ``solimp`` of the foot contacts (the feet have priority, so foot-ground contacts use it)."""
+    foot_solref: tuple[float, float] = (0.01, 1.0)
+    """MuJoCo ``solref`` (time constant s, damping ratio) of the foot contacts. At MuJoCo's default
+    (0.02, 1), with the elliptic cone, a standing Go1's feet penetrate the ground by 8.3 mm (median) and,
+    under the robustness scenario's 6 kg head payload, by up to 20 mm, which brings a calf within the
+    contact margin (a shin contact by the strict fall rule) although a real foot compresses a few
+    millimetres; at (0.01, 1) it is 1.4 mm standing and at most 4.5 mm under the payload
+    (``benchmarks/foot_sinkage.py``)."""
     cone: str = "elliptic"
     """Friction cone of the simulator: elliptic (Coulomb's cone, the same friction in every direction) or
     pyramidal. MuJoCo's pyramid for a point contact is |f_t1| + |f_t2| ≤ μ f_n in the contact frame's
@@ -97,6 +106,9 @@ class WorldConfig:
             raise ValueError(f"payload time {self.payload_at} must be >= 0")
         if not self.impratio >= 1.0:
             raise ValueError(f"impratio {self.impratio} must be >= 1")
+        if not (0.002 <= self.foot_solref[0] <= 1.0 and 0.0 < self.foot_solref[1] <= 10.0):
+            raise ValueError(f"foot solref {self.foot_solref} out of range; allowed: time constant 0.002 to 1 s "
+                             f"(at least twice the 1 ms step), damping ratio above 0 up to 10")
         if self.cone not in ("pyramidal", "elliptic"):
             raise ValueError(f"cone {self.cone!r} is not known; allowed: pyramidal, elliptic")
 
@@ -123,6 +135,7 @@ def build_model(cfg: WorldConfig, visual: bool = True) -> mujoco.MjModel:
     for leg in go1.LEG_ORDER:
         g = spec.geom(leg)
         g.solimp[:3] = cfg.foot_solimp
+        g.solref[:2] = cfg.foot_solref
         g.friction[0] = cfg.friction
     trunk = spec.body("trunk")
     if any(cfg.com_offset):
