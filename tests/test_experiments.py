@@ -227,6 +227,15 @@ def test_ood_quick_mode_writes_its_table_and_figure(tmp_path):
     assert set(res["cells"]) == {"0", "1.5", "3"} and res["legs"] == ["FR", "RR"]
     assert all(len(c["vanilla-mpc"]["episodes"]) == 2 for c in res["cells"].values())
     assert "| vanilla-mpc |" in (out / "ood.md").read_text() and (out / "fig6.png").stat().st_size > 0
+    cell = res["cells"]["3"]["vanilla-mpc"]
+    base = res["cells"]["0"]["vanilla-mpc"]["rms_vel_error_success_mean"]
+    if cell["rms_vel_error_success_mean"] is not None and base is not None:
+        assert cell["rms_vel_error_change"] == pytest.approx(cell["rms_vel_error_success_mean"] - base)
+    traces = np.load(out / "ood_traces.npz")
+    v, t = traces["vanilla-mpc|3|v"], traces["vanilla-mpc|3|t"]
+    assert v.shape == (len(t), 2) and t[-1] == pytest.approx(3.0)  # the quick mode's 3 s
+    assert np.abs(traces["vanilla-mpc|0|v"][-50:, 0] - 0.6).mean() < 0.3  # walks towards the command
+    assert (out / "fig6_traces.png").stat().st_size > 0
 
 
 def test_leg_payloads_load_the_right_legs_and_pull_the_robot_towards_them():

@@ -8,8 +8,12 @@ fixed halfway down the thigh (``WorldConfig.leg_payloads``).
 Episodes: flat ground, commands within |v_x| <= 1 m/s, |v_y| <= 0.5 m/s, |ω_z| <= 1 rad/s, the other
 Table I factors (friction, CoM offset, initial attitude and height) drawn per episode but no trunk
 payload, 10 s; the same draws at every mass, so the masses are paired. Reported per controller and mass:
-success (fall rule and strict), RMS velocity error over the successful episodes, RMS roll and pitch
-(the posture the robot is asked to keep)."""
+success (fall rule and strict), RMS velocity error over the successful episodes and its change from the
+unloaded cell (the degradation), RMS roll and pitch (the posture the robot is asked to keep).
+
+Fig. 6 itself is a velocity trace: one more episode per controller and mass, on nominal ground (friction
+0.8, no CoM offset, level start) under the fixed command ``TRACE_CMD``, its forward and lateral velocity
+against the command (``fig6_traces.png``, ``ood_traces.npz``)."""
 
 from __future__ import annotations
 
@@ -28,6 +32,8 @@ OOD_LEGS = ("FR", "RR")
 OOD_MASSES = (0.0, 1.5, 3.0)
 """Mass (kg) on each of the ``OOD_LEGS`` thighs."""
 OOD_SEED = 5000
+TRACE_CMD = (0.6, 0.0, 0.3)
+"""Command of the trace episodes (m/s, m/s, rad/s): walking forward while turning, as a posture test."""
 OOD_CONTROLLERS = ("vanilla-mpc", "res-dyn", "res-const", "res-all")
 
 
@@ -79,11 +85,39 @@ def ood_experiment(out: str = "runs/ood", controllers=None, masses=OOD_MASSES, e
             s["rms_roll_success_mean"], s["rms_pitch_success_mean"] = _posture(runs[c])
             stats[c] = s
         cells[f"{mass:g}"] = stats
+    traces = trace_runs(controllers, masses, policy, duration)
+    for c in controllers:
+        base = cells[f"{masses[0]:g}"][c]["rms_vel_error_success_mean"]
+        for m in masses:
+            e = cells[f"{m:g}"][c]["rms_vel_error_success_mean"]
+            cells[f"{m:g}"][c]["rms_vel_error_change"] = None if e is None or base is None else e - base
+    np.savez_compressed(os.path.join(out, "ood_traces.npz"),
+                        **{f"{c}|{m:g}|{k}": v for (c, m), tr in traces.items() for k, v in tr.items()})
     write_json(os.path.join(out, "ood.json"), {"cells": cells, "legs": OOD_LEGS, "episodes": episodes,
-                                               "seed": OOD_SEED, "duration": duration})
+                                               "seed": OOD_SEED, "duration": duration, "trace_cmd": TRACE_CMD})
     write_report(os.path.join(out, "ood.md"), _ood_md(cells, controllers, episodes), verbose)
     _plot(cells, controllers, os.path.join(out, "fig6.png"))
+    _plot_traces(traces, controllers, masses, os.path.join(out, "fig6_traces.png"))
     return cells
+
+
+def trace_runs(controllers, masses, policy: str | None = None, duration: float = 10.0) -> dict:
+    """Per (controller, mass): the trace episode's time, yaw-aligned velocity (v_x, v_y), yaw rate and
+    command, and whether it fell (``fall``, NaN if not)."""
+    from resloco.experiments.episode import run_episodes
+    from resloco.experiments.evaluate import parse_variant
+
+    eps = [EpisodeConfig(world=WorldConfig(leg_payloads=tuple((leg, float(m)) for leg in OOD_LEGS) if m > 0 else ()),
+                         cmd=TRACE_CMD, duration=duration, cmd_ramp=EVAL_CMD_RAMP) for m in masses]
+    out = {}
+    for c in controllers:
+        name, rd, est = parse_variant(c)
+        for m, r in zip(masses, run_episodes(eps, controller=name, rd=rd, estimator=est, policy=policy)):
+            tr = r["trace"]
+            fall = r["summary"]["fall_time"]
+            out[(c, float(m))] = {"t": tr["t"], "v": tr["v_h"][:, :2], "omega_z": tr["omega"][:, 2], "cmd": tr["cmd"],
+                                  "fall": np.array(np.nan if fall is None else fall)}
+    return out
 
 
 def _fmt(v, spec: str) -> str:
@@ -94,15 +128,17 @@ def _ood_md(cells: dict, controllers, episodes: int) -> str:
     masses = list(cells)
     lines = [f"Out-of-distribution load (Fig. 6): the mass below on each of the right front and rear thighs, "
              f"flat ground, {episodes} episodes of 10 s per cell (seed {OOD_SEED}), commands within ±1 m/s, "
-             "±0.5 m/s, ±1 rad/s. Cells: RMS velocity error over the successful episodes (success; strict "
-             "success), then RMS roll / pitch (rad) over the successful episodes.", "",
+             "±0.5 m/s, ±1 rad/s. Cells: RMS velocity error over the successful episodes, its change from 0 kg in "
+             "brackets (success; strict success), then RMS roll / pitch (rad) over the successful episodes.", "",
              "| controller | " + " | ".join(f"{m} kg per leg" for m in masses) + " |",
              "| --- " * (1 + len(masses)) + "|"]
     for c in controllers:
         row = []
         for m in masses:
             s = cells[m][c]
-            row.append(f"{_fmt(s['rms_vel_error_success_mean'], '.3f')} ({100 * s['success_rate']:.0f} %; "
+            d = s.get("rms_vel_error_change")
+            change = "" if m == masses[0] or d is None else f" ({d:+.3f})"
+            row.append(f"{_fmt(s['rms_vel_error_success_mean'], '.3f')}{change} ({100 * s['success_rate']:.0f} %; "
                        f"{100 * s['success_rate_strict']:.0f} %), {_fmt(s['rms_roll_success_mean'], '.3f')} / "
                        f"{_fmt(s['rms_pitch_success_mean'], '.3f')}")
         lines.append(f"| {c} | " + " | ".join(row) + " |")
@@ -125,6 +161,33 @@ def _plot(cells: dict, controllers, path: str) -> None:
     ax[0].set(xlabel="mass on each right thigh (kg)", ylabel="RMS velocity error, successful (m/s, rad/s)")
     ax[1].set(xlabel="mass on each right thigh (kg)", ylabel="success (%)", ylim=(0, 105))
     ax[1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _plot_traces(traces: dict, controllers, masses, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axs = plt.subplots(len(controllers), 2, figsize=(9, 2.0 * len(controllers) + 0.6), sharex=True,
+                            squeeze=False)
+    for row, c in zip(axs, controllers):
+        for m in masses:
+            tr = traces[(c, float(m))]
+            fell = "" if np.isnan(tr["fall"]) else f", fell {float(tr['fall']):.1f} s"
+            up = np.isnan(tr["fall"]) | (tr["t"] <= tr["fall"])  # a fallen world is no longer stepped
+            for k, ax in enumerate(row):
+                ax.plot(tr["t"][up], tr["v"][up, k], lw=1, label=f"{m:g} kg per leg{fell}")
+        for k, ax in enumerate(row):
+            tr = traces[(c, float(masses[0]))]
+            ax.plot(tr["t"], tr["cmd"][:, k], "k--", lw=1, label="command")
+            ax.set_ylabel(f"{c}\n{'v_x' if k == 0 else 'v_y'} (m/s)", fontsize=8)
+        row[0].legend(fontsize=7)
+    for ax in axs[-1]:
+        ax.set_xlabel("time (s)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
