@@ -16,6 +16,8 @@ resloco experiment rd-compare --against window --estimator ground-truth --out re
 resloco experiment ablation --controllers vanilla-mpc,res-dyn,resdyn-window,res-const,res-all --out results/ablation
 resloco experiment weights --controllers vanilla-mpc,res-all --out results/weights
 resloco experiment ood --out results/ood
+# Fig. 7 from the learned variants' training runs, once they exist (checkpoints/README.md)
+if [ -d checkpoints/learning ]; then resloco experiment learning --out results/learning; fi
 resloco experiment sweep --out results/sweep
 resloco experiment factors --controllers vanilla-mpc,res-dyn --episodes 50 --out results/factors
 resloco eval --controllers $ROB --episodes 200 --jobs 2 --out results/eval200
