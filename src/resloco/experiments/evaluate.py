@@ -126,9 +126,15 @@ def paired_against(result: dict, base_name: str) -> dict:
     return out
 
 
-def variant_stats(summaries: list[dict], vx: np.ndarray, terrain: list[str] | None = None) -> dict:
+FAST = SPEED_BANDS[-1][0]
+"""|v_x| from which a command counts as fast in the by-direction table (m/s)."""
+
+
+def variant_stats(summaries: list[dict], vx: np.ndarray, terrain: list[str] | None = None,
+                  vx_signed: np.ndarray | None = None) -> dict:
     """One variant's figures from its episode summaries; vx (n,) the commanded |v_x| of each episode,
-    ``terrain`` its terrain kind (adds ``success_by_terrain``)."""
+    ``terrain`` its terrain kind (adds ``success_by_terrain``), ``vx_signed`` the commanded v_x with its
+    sign (adds ``success_fast_by_direction``: forward and backward commands of at least ``FAST``)."""
     ev = [s["rms_vel_error"] for s in summaries if s["rms_vel_error"] is not None]
     ev_ok = [s["rms_vel_error"] for s in summaries if s["success"] and s["rms_vel_error"] is not None]
     ok = np.array([s["success"] for s in summaries])
@@ -141,12 +147,17 @@ def variant_stats(summaries: list[dict], vx: np.ndarray, terrain: list[str] | No
             "success_by_abs_vx": {k: (float(ok[m].mean()) if m.any() else None) for k, m in bands.items()},
             **({} if terrain is None else {"success_by_terrain": {
                 k: float(ok[np.asarray(terrain) == k].mean()) for k in sorted(set(terrain))}}),
+            **({} if vx_signed is None else {"success_fast_by_direction": {
+                k: (float(ok[m].mean()) if m.any() else None)
+                for k, m in (("forward", vx_signed >= FAST), ("backward", vx_signed <= -FAST))}}),
             "episodes": summaries}
 
 
-def eval_markdown(result: dict, paired: dict, vx: np.ndarray, head: str, terrain: list[str] | None = None) -> str:
+def eval_markdown(result: dict, paired: dict, vx: np.ndarray, head: str, terrain: list[str] | None = None,
+                  vx_signed: np.ndarray | None = None) -> str:
     """The eval.md tables: success (strict beside the fall rule), RMS velocity error (all episodes up to
-    the fall, and the successful ones only, as in the paper's cells), per speed band, per terrain kind
+    the fall, and the successful ones only, as in the paper's cells), per speed band, fast commands by
+    direction (with ``vx_signed``), per terrain kind
     (with ``terrain``, the episodes' kinds), paired tests."""
     f = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
     pct = lambda v: "-" if v is None else f"{100 * v:.0f} %"  # noqa: E731
@@ -167,6 +178,13 @@ def eval_markdown(result: dict, paired: dict, vx: np.ndarray, head: str, terrain
               "| controller | " + " | ".join(heads) + " |", "| --- |" + " --- |" * len(heads)]
     for name, r in result.items():
         lines.append(f"| {name} | " + " | ".join(pct(v) for v in r["success_by_abs_vx"].values()) + " |")
+    if vx_signed is not None:
+        fw, bw = int((vx_signed >= FAST).sum()), int((vx_signed <= -FAST).sum())
+        lines += ["", f"Fast commands (|v_x| of {FAST:g} m/s or more) by direction (episodes in brackets):", "",
+                  f"| controller | forward ({fw}) | backward ({bw}) |", "| --- | --- | --- |"]
+        for name, r in result.items():
+            d = r["success_fast_by_direction"]
+            lines.append(f"| {name} | {pct(d['forward'])} | {pct(d['backward'])} |")
     if terrain is not None:
         kinds = sorted(set(terrain))
         lines += ["", "Success by terrain (episodes of each kind in brackets; heightfield episodes end, as "
@@ -224,13 +242,14 @@ def evaluate(controllers=("vanilla-mpc", "res-dyn", "res-const", "res-all"), out
     eps = eval_set(seed, n, duration, cmd_ramp=cmd_ramp, disturbances=disturbances)
     runs = run_variants(controllers, eps, policy=policy, rd_checkpoint=rd_checkpoint, jobs=jobs, batch=batch,
                         progress=jobs == 1 and verbose, ray=ray)
-    vx = np.array([abs(e.cmd[0]) for e in eps])
+    vx_signed = np.array([e.cmd[0] for e in eps])
+    vx = np.abs(vx_signed)
     terrain = [e.world.terrain.kind for e in eps]
-    result = {spec: variant_stats(runs[spec], vx, terrain) for spec in controllers}
+    result = {spec: variant_stats(runs[spec], vx, terrain, vx_signed) for spec in controllers}
     paired = paired_comparisons(result)
     write_json(os.path.join(out, "eval.json"), {**result, "_paired": paired} if paired else result)
     head = (f"Held-out set: {n} episodes (seed {seed}) of {duration:g} s drawn from Table I, "
             f"commands ramped in over {cmd_ramp:g} s"
             + (", with the training env's pushes and payload positions." if disturbances == "train" else "."))
-    write_report(os.path.join(out, "eval.md"), eval_markdown(result, paired, vx, head, terrain), verbose)
+    write_report(os.path.join(out, "eval.md"), eval_markdown(result, paired, vx, head, terrain, vx_signed), verbose)
     return result
