@@ -91,7 +91,7 @@ def test_fast_commands_are_split_by_direction():
     vx = np.array([1.5, 1.9, -1.3, -2.0, 0.5])
     r = variant_stats(summ, np.abs(vx), vx_signed=vx)
     assert r["success_fast_by_direction"] == {"forward": 0.5, "backward": 0.5}
-    r2 = variant_stats([dict(s, success=i != 3) for i, s in enumerate(summ)], np.abs(vx), vx_signed=vx)
+    r2 = variant_stats([dict(s, success=i != 1) for i, s in enumerate(summ)], np.abs(vx), vx_signed=vx)
     assert r2["success_fast_by_direction"] == {"forward": 0.5, "backward": 1.0}
     md = eval_markdown({"a": r2}, {}, np.abs(vx), "head", vx_signed=vx)
     assert "| controller | forward (2) | backward (2) |" in md and "| a | 50 % | 100 % |" in md
