@@ -50,12 +50,16 @@ class ControllerConfig:
     height where each leg's foot stood at its last lift-off). Used when :attr:`Controller.terrains` is set."""
     body_height: float = go1.NOMINAL_HEIGHT
     """Trunk-origin height above the mean ground height under the feet (m)."""
-    swing_height: float = 0.08
-    """Apex of the swing foot above the higher of lift-off / touchdown (m)."""
+    swing_height: float = 0.10
+    """Apex of the swing foot above the higher of lift-off / touchdown (m). With 0.08 and the foot moving
+    from lift-off, a gait run faster than nominal (res-const) tripped at speed, backward above all (22 %
+    of backward commands of 1.2 m/s or more survived on the validation set); with 0.10 and
+    ``swing_xy_start`` 0.1, 100 % (``docs/design.md``)."""
     velocity_average_time: float = 0.6
     """Time constant (s) of the base-velocity average the foothold planner uses (about a gait cycle)."""
-    swing_xy_start: float = 0.0
-    """Swing phase at which the foot's horizontal motion starts (lift first)."""
+    swing_xy_start: float = 0.1
+    """Swing phase at which the foot's horizontal motion starts: the foot lifts first, so it does not
+    drag its first centimetres along the ground (see ``swing_height``)."""
     swing_xy_end: float = 0.7
     """Swing phase at which the foot's horizontal motion is complete."""
     kp_swing: tuple[float, float, float] = (1500.0, 1500.0, 1500.0)

@@ -14,8 +14,9 @@ parts its action space has, in this order:
   (:mod:`resloco.control.end_to_end`); the variant has no model-based controller under it.
 
 A part the space lacks is zero, so the zero action is the variant's nominal controller: res-dyn for
-res-all, vanilla-mpc for the other residual variants, standing still for baseline-RL. :func:`apply_action` is the one place an action reaches the
-controller, in training, evaluation and deployment alike.
+res-all, vanilla-mpc for the other residual variants, standing still for baseline-RL.
+:func:`apply_action` is the one place an action reaches the controller, in training, evaluation and
+deployment alike.
 """
 
 from __future__ import annotations
