@@ -72,7 +72,8 @@ def test_eval_jobs_do_not_change_results(tmp_path):
                        for s in r["episodes"]]
     assert strip(one) == strip(two)
     assert len(one["episodes"]) == 2 and set(one["success_by_abs_vx"]) == {"0-0.7", "0.7-1.2", "1.2-inf"}
-    assert (tmp_path / "b" / "eval.md").read_text().count("vanilla-mpc") == 3  # overall, speed and terrain tables
+    # overall, speed, fast-by-direction and terrain tables
+    assert (tmp_path / "b" / "eval.md").read_text().count("vanilla-mpc") == 4
 
 
 def test_success_by_terrain_counts_each_kind():
