@@ -19,10 +19,10 @@ CONTROLLERS = ("vanilla-mpc", "res-dyn", "res-all", "res-const", "resdyn-window"
 constant footstep residual (``BEST_CONSTANT_PHASE``, zero footholds): the reference a trained π_RF must
 beat. ``resdyn-window`` is the nominal MPC with the online sliding-window residual
 (:mod:`resloco.residual.window`) instead of the filtered analytic one."""
-BEST_CONSTANT_PHASE = 0.75
-"""Phase action of ``res-const`` (1.45x the nominal gait rate): the best of the constant phase actions
-0, 0.25, 0.5, 0.75, 1 on the validation episodes (``benchmarks/constant_phase_sweep.py``,
-``results/constant_phase_sweep.md``)."""
+BEST_CONSTANT_PHASE = 1.0
+"""Phase action of ``res-const`` (1.6x the nominal gait rate, the largest the action allows): the best of
+the constant phase actions 0, 0.25, 0.5, 0.75, 1 on the validation episodes (98 % against 96 % for 0.75;
+``benchmarks/constant_phase_sweep.py``, ``results/constant_phase_sweep.md``)."""
 def shipped(rel: str) -> str:
     """A shipped file: ``rel`` under the repository this package is installed from (an editable install),
     else ``rel`` relative to the working directory."""
