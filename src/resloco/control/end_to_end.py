@@ -95,7 +95,7 @@ class EndToEndController:
         self.walk_time = np.zeros(N)
         self._time = np.zeros(N)
         self.last_tau = np.zeros((N, 12))
-        self.feet_w = np.zeros((N, 4, 3))
+        self._state: RobotState | None = None
         nan3 = np.full((N, 4, 3), np.nan)
         self.foothold_w, self.heuristic_w = nan3, nan3.copy()
         self.u_w = np.full((N, 12), np.nan)
@@ -118,10 +118,16 @@ class EndToEndController:
         self.q_target[mask] = go1.HOME_JOINTS
         self.gait.stance[mask] = True
         self.gait.hold[mask] = self.cfg.gait.settle_time
-        self.feet_w[mask] = self._feet_world(state)[mask]
+        self._state = state
 
-    def _feet_world(self, state: RobotState) -> np.ndarray:
-        return state.p_w[:, None, :] + rotate(state.R_wb, go1.foot_position_b(state.q.reshape(-1, 4, 3)))
+    @property
+    def feet_w(self) -> np.ndarray:
+        """(N, 4, 3) foot positions in the world at the last tick's state (computed when read: the runner
+        records them at 100 Hz, the PD runs at 1 kHz)."""
+        st = self._state
+        if st is None:
+            return np.zeros((self.num_envs, 4, 3))
+        return st.p_w[:, None, :] + rotate(st.R_wb, go1.foot_position_b(st.q.reshape(-1, 4, 3)))
 
     def step(self, state: RobotState, cmd: np.ndarray) -> np.ndarray:
         """One 1 kHz tick: the PD torques (N, 12) toward the current targets; ``cmd`` only times the
@@ -132,7 +138,7 @@ class EndToEndController:
         self._time += dt
         self.gait.hold = np.maximum(self.cfg.gait.settle_time - self._time, 0.0)
         self.walk_time = np.maximum(self._time - self.cfg.gait.settle_time, 0.0)
-        self.feet_w = self._feet_world(state)
+        self._state = state
         self.last_tau = tau
         return tau
 
