@@ -25,7 +25,7 @@ def test_actions_set_clipped_joint_targets_and_the_pd_tracks_them():
     sim.reset()
     ctl = EndToEndController(2)
     loop = ClosedLoop(sim, ctl, leg_loop="compiled")
-    assert loop.fused is None and "end-to-end" in unsupported(ctl)  # never the model-based compiled ticks
+    assert loop.fused is not None and loop.fused.pd and unsupported(ctl) is None  # its PD ticks compiled
     st = loop.reset()
     a = np.zeros((2, 12))
     a[1] = np.linspace(-2.0, 2.0, 12)

@@ -89,3 +89,55 @@ def test_fused_leg_loop_refuses_what_it_does_not_cover(tmp_path):
     loop = FusedLegLoop(env.ctl, env.sim)
     with pytest.raises(ValueError, match="cross an MPC tick"):
         loop.run(3)  # the controller is at tick 0: an MPC tick comes first
+
+
+@pytest.mark.parametrize("variant", ["fpos-phase-dynRL", "jpos-dynRL", "baseline-RL"])
+def test_fused_leg_loop_matches_numpy_for_learned_variants(variant):
+    """A policy's dynamics residual (held between MPC ticks), joint-position residuals (kp·δq added to
+    the torques) and baseline-RL's joint PD in the compiled ticks, against the numpy loop, through
+    settling and a reset."""
+    cfg = EnvConfig(num_envs=4, seed=5, fused_leg_loop=False, episode_length=45, variant=variant)
+    a = ResidualFootstepEnv(cfg)
+    b = ResidualFootstepEnv(replace(cfg, fused_leg_loop=True))
+    assert a.loop.fused is None and b.loop.fused is not None
+    g = torch.Generator().manual_seed(4)
+    reset = walked = False
+    for _ in range(55):
+        act = 0.5 * torch.randn(4, a.num_actions, generator=g)
+        oa, ra, da, _ = a.step(act)
+        ob, rb, db, _ = b.step(act)
+        np.testing.assert_allclose(b.sim.qpos, a.sim.qpos, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b.sim.qvel, a.sim.qvel, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(b.ctl.last_tau, a.ctl.last_tau, rtol=0, atol=1e-6)
+        if a.ctl.rd is not None:
+            np.testing.assert_array_equal(b.ctl.rd.value(), a.ctl.rd.value())
+        np.testing.assert_allclose(b.ctl.gait.phase, a.ctl.gait.phase, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(b.ctl.gait.hold, a.ctl.gait.hold)
+        np.testing.assert_array_equal(b.ctl.walk_time, a.ctl.walk_time)
+        np.testing.assert_allclose(b.ctl.feet_w, a.ctl.feet_w, rtol=0, atol=1e-9)
+        assert b.ctl.tick == a.ctl.tick
+        np.testing.assert_array_equal(db.numpy(), da.numpy())
+        np.testing.assert_allclose(ob["policy"].numpy(), oa["policy"].numpy(), rtol=0, atol=1e-5)
+        reset |= bool(da.any())
+        walked |= bool(a.ctl.walk_time.max() > 0)
+    assert reset and walked and b.loop.fused.timers[1] > 0  # past settling, the policy's actions drive it
+    if variant == "baseline-RL":
+        assert b.loop.fused.pd
+        return
+    assert np.abs(b.ctl.rd.value()).max() > 0  # the dynamics action reached the residual the MPC reads
+    if variant == "jpos-dynRL":
+        assert b.ctl.joint_residual and np.abs(b.ctl.dq_res).max() > 0
+
+
+def test_fused_joint_residual_fault_is_caught():
+    """The parity check above can fail: compiled ticks that drop the joint residual move the torques."""
+    cfg = EnvConfig(num_envs=2, seed=5, fused_leg_loop=False, variant="jpos-dynRL")
+    a = ResidualFootstepEnv(cfg)
+    b = ResidualFootstepEnv(replace(cfg, fused_leg_loop=True))
+    call = b.loop.fused._call
+    b.loop.fused._call = lambda *args: call(*args[:-1], np.zeros_like(args[-1]))  # the fault
+    act = torch.full((2, a.num_actions), 0.5)
+    for _ in range(40):  # past settling
+        a.step(act)
+        b.step(act)
+    assert np.abs(b.ctl.last_tau - a.ctl.last_tau).max() > 1e-3

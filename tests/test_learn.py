@@ -443,3 +443,17 @@ def test_a_killed_training_resumes_from_its_last_checkpoint(tmp_path):
     ck2 = torch.load(out / "checkpoint.pt", weights_only=True)
     assert float(ck2["actor_state_dict"]["obs_normalizer.count"]) > count  # the normaliser went on
     assert not torch.equal(ck2["infos"]["rng"]["torch"], ck["infos"]["rng"]["torch"])
+
+
+def test_stand_prob_zeroes_whole_episodes_commands_and_leaves_the_other_draws():
+    base = ResidualFootstepEnv(EnvConfig(num_envs=8, seed=3))
+    half = ResidualFootstepEnv(EnvConfig(num_envs=8, seed=3, stand_prob=0.5))
+    every = ResidualFootstepEnv(EnvConfig(num_envs=8, seed=3, stand_prob=1.0))
+    assert np.all(every.cmd == 0.0) and np.abs(base.cmd).min(axis=1).max() > 0
+    standing = np.all(half.cmd == 0.0, axis=1)
+    assert 0 < standing.sum() < 8
+    np.testing.assert_array_equal(half.cmd[~standing], base.cmd[~standing])
+    for a, b in zip(base._params, half._params):  # friction, payload, terrain: the same episodes
+        assert a.friction == b.friction and a.payload_mass == b.payload_mass and a.terrain == b.terrain
+    with pytest.raises(ValueError, match="stand_prob"):
+        EnvConfig(stand_prob=1.5)

@@ -94,6 +94,8 @@ class EndToEndController:
         self.q_target = np.tile(go1.HOME_JOINTS, (N, 1))
         self.walk_time = np.zeros(N)
         self._time = np.zeros(N)
+        self.tick = 0
+        """1 kHz ticks run (the compiled loop keeps the MPC-period boundaries by it)."""
         self.last_tau = np.zeros((N, 12))
         self._state: RobotState | None = None
         nan3 = np.full((N, 4, 3), np.nan)
@@ -136,11 +138,17 @@ class EndToEndController:
         tau = e.kp * (self.q_target - state.q) - e.kd * state.qd
         tau = np.clip(tau, -go1.TORQUE_LIMITS, go1.TORQUE_LIMITS)
         self._time += dt
-        self.gait.hold = np.maximum(self.cfg.gait.settle_time - self._time, 0.0)
-        self.walk_time = np.maximum(self._time - self.cfg.gait.settle_time, 0.0)
+        self.timed()
         self._state = state
         self.last_tau = tau
+        self.tick += 1
         return tau
+
+    def timed(self) -> None:
+        """The settling hold left and the walking time, from the controller's clock (after each tick; the
+        compiled loop, :mod:`resloco.control.fused`, advances the clock in its ticks and calls this)."""
+        self.gait.hold = np.maximum(self.cfg.gait.settle_time - self._time, 0.0)
+        self.walk_time = np.maximum(self._time - self.cfg.gait.settle_time, 0.0)
 
 
 class EndToEndObservation:

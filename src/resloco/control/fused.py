@@ -19,9 +19,12 @@ agree to about 1e-14 after an env step (``tests/test_fused.py``) and drift apart
 as any two floating-point orders do. Scenario events (pushes, a payload attaching) stop a world's run at
 the event's time; the caller applies the event in Python and goes on.
 
-Covered: ground-truth state, no residual dynamics or :class:`AnalyticResidual` with commanded forces,
-every :class:`ControllerConfig` and gait. Anything else (an estimator, a learned residual, measured
-forces) is reported by :func:`unsupported` and runs in numpy.
+Covered: ground-truth state; no residual dynamics, :class:`AnalyticResidual` with commanded forces, or
+residual dynamics held between MPC ticks (a policy's dynamics action); joint-position residuals (a
+constant kp·δq added to the torques of the period); every :class:`ControllerConfig` and gait; and
+baseline-RL's joint PD in place of the leg control (:func:`~resloco.control.leg_tick._pd_tick`).
+Anything else (an estimator, π_RD, measured forces) is reported by :func:`unsupported` and runs in
+numpy.
 """
 
 from __future__ import annotations
@@ -37,7 +40,8 @@ from numba import carray, njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from resloco.control.leg_tick import _leg_tick
+from resloco.control.leg_tick import _leg_tick, _pd_tick
+from resloco.control.state import RobotState
 from resloco.planning.gait import GAITS
 from resloco.robots import go1
 
@@ -86,14 +90,17 @@ def _run(step_fn, clock, worlds, n_ticks, first_bare, done, addr, next_event, si
          sim_bias, sim_imu, sim_tau, copy_imu, acc_y, acc_a, has_acc, timers, geo, ctl_par, gait_par, flags,
          kp, kd, com_b, inertia_inv, mass, rd_a, rd_clip, phase, seg_stance, stance, hold, held, dur_swing,
          liftoff, foothold, feet_w, x, u_w, last_tau, walk_time, holding, rd_y, rd_raw, x_prev,
-         u_prev, feet_prev, rd_valid, tau_log, tau_logged):
+         u_prev, feet_prev, rd_valid, tau_add, pd, pd_par, q_target, pd_clock, last_qpos, last_qvel, last_bias,
+         tau_log, tau_logged):
     """For each world in ``worlds``: up to ``n_ticks`` times (controller tick, mj_step), stopping before a
     step at or past the world's next scenario event; ``done[k]`` gets the ticks run. Where
     ``first_bare[k]``, the first of them is only the mj_step, with the torques already in ``last_tau``
     (the MPC tick's, computed by numpy). ``addr`` (N, 7):
     mjModel*, mjData*, qpos, qvel, qfrc_bias + 6, ctrl, sensordata addresses. ``timers`` += [controller
     seconds, physics seconds]. Each applied torque is written to ``tau_log[tau_logged[i], i]`` while
-    there is room (``tau_log`` (L, N, 12); L = 0 logs nothing)."""
+    there is room (``tau_log`` (L, N, 12); L = 0 logs nothing). With ``pd``, the ticks are baseline-RL's
+    joint PD (:func:`_pd_tick`) instead of the leg control, and each tick's state before its step is
+    kept in ``last_qpos``, ``last_qvel``, ``last_bias`` (the end-to-end controller's last state)."""
     ts = np.zeros(2, dtype=np.int64)
     tau = np.empty(12)
     nimu = sim_imu.shape[1]
@@ -112,11 +119,21 @@ def _run(step_fn, clock, worlds, n_ticks, first_bare, done, addr, next_event, si
             if n == 0 and first_bare[k]:
                 for j in range(12):
                     tau[j] = last_tau[i, j]
+            elif pd:
+                _pd_tick(i, qp, qv, pd_par, q_target, geo[44:56], pd_clock, tau)
+                for j in range(12):
+                    last_tau[i, j] = tau[j]
+                for j in range(19):
+                    last_qpos[i, j] = qp[j]
+                for j in range(18):
+                    last_qvel[i, j] = qv[j]
+                for j in range(12):
+                    last_bias[i, j] = qb[j]
             else:
                 _leg_tick(i, qp, qv, qb, geo, ctl_par, gait_par, flags, kp, kd, com_b, inertia_inv, mass,
                           rd_a, rd_clip, phase, seg_stance, stance, hold, held, dur_swing, liftoff, foothold,
                           feet_w, x, u_w, last_tau, walk_time, holding, rd_y, rd_raw, x_prev,
-                          u_prev, feet_prev, rd_valid, tau)
+                          u_prev, feet_prev, rd_valid, tau_add, tau)
             t1 = _now(clock, ts)
             for j in range(12):
                 sim_tau[i, j] = tau[j]
@@ -148,19 +165,24 @@ def _run(step_fn, clock, worlds, n_ticks, first_bare, done, addr, next_event, si
     timers[1] += t_phys
 
 
+def _held(rd) -> bool:
+    """Whether residual dynamics ``rd`` only changes at MPC ticks (set there, e.g. by a policy's action),
+    so that the leg ticks need not run it: its ``observe`` does nothing and its value is read only by the
+    MPC. Such a class says so with ``held_between_mpc_ticks = True``."""
+    return bool(getattr(type(rd), "held_between_mpc_ticks", False))
+
+
 def unsupported(ctl, state_source: str = "truth") -> str | None:
     """Why the compiled loop cannot run this controller (None: it can)."""
     if c_functions() is None:
         return "MuJoCo's shared library was not found next to its Python package"
-    if getattr(ctl, "end_to_end", False):
-        return "an end-to-end policy's joint PD: only the model-based leg ticks are compiled"
     if state_source != "truth":
         return f"state source {state_source!r}: only the ground-truth state is compiled"
     rd = ctl.rd
-    if rd is not None and not (type(rd).__dict__.get("compiled_leg_loop", False) and rd.source == "commanded"):
-        return f"residual dynamics {type(rd).__name__}: only the analytic one with commanded forces is compiled"
-    if getattr(ctl, "joint_residual", False):
-        return "joint-position residuals: only the footstep residuals are compiled"
+    if rd is not None and not _held(rd) and not (type(rd).__dict__.get("compiled_leg_loop", False)
+                                                 and rd.source == "commanded"):
+        return (f"residual dynamics {type(rd).__name__}: only the analytic one with commanded forces, or one "
+                "held between MPC ticks, is compiled")
     if ctl.cfg.decimation < 2:
         return "no leg ticks between two MPC ticks"
     return None
@@ -181,23 +203,45 @@ class FusedLegLoop:
         self.geo = np.concatenate([[go1.THIGH_LENGTH, go1.CALF_LENGTH, go1.FOOT_RADIUS, go1.JOINT_FRICTIONLOSS],
                                    go1.LEG_SIDE * go1.ABAD_LINK, go1.HIP_OFFSETS_B.ravel(), go1.JOINT_DAMPING,
                                    go1.HOME_JOINTS, go1.TORQUE_LIMITS]).astype(float)
-        self.ctl_par = np.array([cfg.dt, cfg.swing_height, cfg.swing_xy_start, cfg.swing_xy_end,
-                                 cfg.settle_kp, cfg.settle_kd], dtype=float)
-        self.gait_par = np.array([gcfg.t_stance, gcfg.t_swing, gcfg.settle_tilt, gcfg.settle_max], dtype=float)
-
-        self.flags = np.array([GAITS[gcfg.name] is None, ctl.rd is not None, cfg.compensate_legs,
-                               cfg.stance_bias], dtype=np.bool_)
-        self.kp = np.ascontiguousarray(np.broadcast_to(ctl.kp, (3,)), dtype=float)
-        self.kd = np.ascontiguousarray(np.broadcast_to(ctl.kd, (3,)), dtype=float)
-        self.com_b = np.ascontiguousarray(ctl.com_b, dtype=float)
-        self.inertia_inv = ctl.rd._inertia_inv if ctl.rd is not None else np.linalg.inv(ctl.inertia_b)
+        N = sim.num_envs
+        self.pd = bool(getattr(ctl, "end_to_end", False))
+        """baseline-RL's joint PD instead of the model-based leg ticks."""
+        if self.pd:
+            self.pd_par = np.array([ctl.e2e.kp, ctl.e2e.kd, cfg.dt], dtype=float)
+            self._analytic = False
+            self.flags = np.zeros(5, dtype=np.bool_)
+            self.ctl_par, self.gait_par = np.zeros(6), np.zeros(4)
+            self.kp = self.kd = self.com_b = np.zeros(3)
+            self.inertia_inv = np.eye(3)
+            self._no_leg = (np.zeros((N, 4)), np.zeros((N, 4), dtype=np.bool_), np.zeros((N, 4), dtype=np.bool_),
+                            np.zeros(N), np.zeros(N), np.zeros((N, 4)), np.zeros((N, 4, 3)), np.zeros((N, 4, 3)),
+                            np.zeros((N, 4, 3)), np.zeros((N, 12)), np.zeros((N, 4, 3)), np.zeros(N),
+                            np.zeros(N, dtype=np.bool_))
+            """Stand-ins for the leg ticks' gait and controller arrays (the kernel's signature is fixed)."""
+        else:
+            self.pd_par = np.zeros(3)
+            self.ctl_par = np.array([cfg.dt, cfg.swing_height, cfg.swing_xy_start, cfg.swing_xy_end,
+                                     cfg.settle_kp, cfg.settle_kd], dtype=float)
+            self.gait_par = np.array([gcfg.t_stance, gcfg.t_swing, gcfg.settle_tilt, gcfg.settle_max], dtype=float)
+            self._analytic = ctl.rd is not None and not _held(ctl.rd)
+            """Whether the leg ticks run the residual dynamics (the analytic residual's observation and
+            filter)."""
+            self.flags = np.array([GAITS[gcfg.name] is None, self._analytic, cfg.compensate_legs,
+                                   cfg.stance_bias, False], dtype=np.bool_)
+            """stand gait, analytic residual, leg compensation, stance bias, joint residual (set per run)."""
+            self.kp = np.ascontiguousarray(np.broadcast_to(ctl.kp, (3,)), dtype=float)
+            self.kd = np.ascontiguousarray(np.broadcast_to(ctl.kd, (3,)), dtype=float)
+            self.com_b = np.ascontiguousarray(ctl.com_b, dtype=float)
+            self.inertia_inv = ctl.rd._inertia_inv if self._analytic else np.linalg.inv(ctl.inertia_b)
         if acc is not None and not sim.imu_every_step:
             raise ValueError("the accelerometer filter needs a BatchSim made with imu_every_step=True")
-        N = sim.num_envs
         self._no_rd = (np.zeros(12), 0.0, np.zeros((N, 12)), np.zeros((N, 12)), np.zeros((N, 12)),
                        np.zeros((N, 4, 3)), np.zeros((N, 4, 3)), np.zeros(N, dtype=np.bool_))
         """Stand-ins for the residual's arrays when there is none (the kernel's signature is fixed)."""
         self._no_acc = (np.zeros((N, 3)), np.zeros(3))
+        self._no_joint = np.zeros((N, 12))
+        self._no_pd = (np.zeros(3), np.zeros((N, 12)), np.zeros(N), np.zeros((N, 19)), np.zeros((N, 18)),
+                       np.zeros((N, 12)))
         self.timers = np.zeros(2)
         """Accumulated [controller, physics] seconds spent in the compiled loop."""
         self.log_torques(0)
@@ -231,8 +275,47 @@ class FusedLegLoop:
         next_event = np.array([w.next_event for w in sim.worlds])
         worlds = np.arange(N, dtype=np.int64) if active is None else np.flatnonzero(active).astype(np.int64)
         todo = np.full(worlds.size, n_ticks, dtype=np.int64)
-        # arrays the numpy code rebinds every tick: take fresh copies, which the compiled loop writes into
-        # (a copy also leaves any outside reference to the old array as numpy would)
+        acc = self.acc
+        acc_y, acc_a = (acc.lp.y, acc.lp.a) if acc is not None else self._no_acc
+        rd = ctl.rd
+        settling = gait.hold > 1e-9 if (rd is not None and not self._analytic) else None
+        if self.pd:
+            leg, pd = self._pd_arrays()
+        else:
+            leg, pd = self._leg_arrays(), self._no_pd
+        done = np.zeros(worlds.size, dtype=np.int64)
+        bare = np.full(worlds.size, bool(first_bare))
+        if first_bare:
+            sim.tau[:] = ctl.last_tau
+        while worlds.size:
+            _run(self._step_fn, self._clock, worlds, todo, bare, done, addr, next_event, sim.t, float(sim.dt),
+                 sim.qpos, sim.qvel, sim.leg_bias, sim._imu, sim.tau, bool(sim.imu_every_step), acc_y, acc_a,
+                 acc is not None, self.timers, self.geo, self.ctl_par, self.gait_par, self.flags, self.kp, self.kd,
+                 self.com_b, self.inertia_inv, *leg, self.pd, *pd, self.tau_log, self.tau_logged)
+            bare = bare & (done == 0)
+            todo = todo - done
+            left = todo > 0
+            worlds, todo, bare = worlds[left], todo[left], bare[left]
+            for i in worlds:  # stopped at an event: apply it, then go on
+                w = sim.worlds[i]
+                w.apply_events(float(sim.t[i]))
+                next_event[i] = w.next_event
+            done = np.zeros(worlds.size, dtype=np.int64)
+        ctl.tick += n_ctl
+        sim._imu_stale = not sim.imu_every_step
+        if settling is not None:  # a held residual restarts where settling ended, as numpy's leg ticks do
+            ended = settling & (gait.hold <= 1e-9)
+            if ended.any():
+                rd.reset(ended)
+        if self.pd:  # the controller's clock and its last tick's state, as its numpy step leaves them
+            ctl.timed()
+            ctl._state = RobotState.from_mujoco(*pd[3:6])
+
+    def _leg_arrays(self) -> tuple:
+        """The model-based controller's arrays the leg ticks read and write, from mass to the joint
+        residual's torques. Arrays the numpy code rebinds every tick are fresh copies, which the compiled
+        loop writes into (a copy also leaves any outside reference to the old array as numpy would)."""
+        ctl, gait = self.ctl, self.ctl.gait
         gait.phase = np.array(gait.phase, dtype=float)
         gait.hold = np.array(gait.hold, dtype=float)
         gait.held = np.array(gait.held, dtype=float)
@@ -247,7 +330,7 @@ class FusedLegLoop:
             if not (a.flags.c_contiguous and a.flags.writeable and a.dtype == np.float64):
                 setattr(ctl, name, np.array(a, dtype=float))
         rd = ctl.rd
-        if rd is not None:
+        if self._analytic:
             rd.filter.y = np.array(rd.filter.y, dtype=float)
             rd.raw = np.array(rd.raw, dtype=float)
             rd._x_prev = np.array(rd._x_prev, dtype=float)
@@ -257,37 +340,27 @@ class FusedLegLoop:
                        rd._feet_prev, rd._valid)
         else:
             rd_args = self._no_rd
-        acc = self.acc
-        acc_y, acc_a = (acc.lp.y, acc.lp.a) if acc is not None else self._no_acc
-        done = np.zeros(worlds.size, dtype=np.int64)
-        bare = np.full(worlds.size, bool(first_bare))
-        if first_bare:
-            sim.tau[:] = ctl.last_tau
-        while worlds.size:
-            self._call(worlds, todo, bare, done, addr, next_event, acc_y, acc_a, acc is not None, rd_args)
-            bare = bare & (done == 0)
-            todo = todo - done
-            left = todo > 0
-            worlds, todo, bare = worlds[left], todo[left], bare[left]
-            for i in worlds:  # stopped at an event: apply it, then go on
-                w = sim.worlds[i]
-                w.apply_events(float(sim.t[i]))
-                next_event[i] = w.next_event
-            done = np.zeros(worlds.size, dtype=np.int64)
-        ctl.tick += n_ctl
-        sim._imu_stale = not sim.imu_every_step
-
-    def _call(self, worlds, todo, bare, done, addr, next_event, acc_y, acc_a, has_acc, rd_args):
-        ctl, sim, gait = self.ctl, self.sim, self.ctl.gait
         rd_a, rd_clip, rd_y, rd_raw, x_prev, u_prev, feet_prev, rd_valid = rd_args
-        _run(self._step_fn, self._clock, worlds, todo, bare, done, addr, next_event, sim.t, float(sim.dt), sim.qpos,
-             sim.qvel, sim.leg_bias, sim._imu, sim.tau, bool(sim.imu_every_step), acc_y, acc_a, bool(has_acc),
-             self.timers, self.geo, self.ctl_par, self.gait_par, self.flags, self.kp, self.kd,
-             self.com_b, self.inertia_inv, float(ctl.mass), rd_a, rd_clip,
-             gait.phase, gait.segment_stance, gait.stance, gait.hold, gait.held,
-             np.ascontiguousarray(gait._dur_swing, dtype=float), ctl.liftoff_w, ctl.foothold_w,
-             ctl.feet_w, ctl.x, np.ascontiguousarray(ctl.u_w, dtype=float), ctl.last_tau, ctl.walk_time,
-             ctl._holding, rd_y, rd_raw, x_prev, u_prev, feet_prev, rd_valid, self.tau_log, self.tau_logged)
+        self.flags[4] = bool(getattr(ctl, "joint_residual", False))
+        tau_add = ctl.joint_kp * ctl.dq_res if self.flags[4] else self._no_joint  # as numpy: kp·δq, then added
+        return (float(ctl.mass), rd_a, rd_clip, gait.phase, gait.segment_stance, gait.stance, gait.hold, gait.held,
+                np.ascontiguousarray(gait._dur_swing, dtype=float), ctl.liftoff_w, ctl.foothold_w, ctl.feet_w,
+                ctl.x, np.ascontiguousarray(ctl.u_w, dtype=float), ctl.last_tau, ctl.walk_time, ctl._holding,
+                rd_y, rd_raw, x_prev, u_prev, feet_prev, rd_valid, tau_add)
+
+    def _pd_arrays(self) -> tuple[tuple, tuple]:
+        """baseline-RL: stand-ins for the leg ticks' arrays (only ``last_tau`` is used), and the PD's
+        (gains, targets, clock, and the buffers for the last tick's qpos, qvel and leg bias, which start
+        as the current state: a world that runs no tick keeps it)."""
+        ctl, sim = self.ctl, self.sim
+        ctl.last_tau = np.array(ctl.last_tau, dtype=float)
+        ctl._time = np.array(ctl._time, dtype=float)
+        phase, seg, stance, hold, held, dur, lift, foot, feet, x, u, walk, holding = self._no_leg
+        leg = (1.0, *self._no_rd[:2], phase, seg, stance, hold, held, dur, lift, foot, feet, x, u, ctl.last_tau,
+               walk, holding, *self._no_rd[2:], self._no_joint)
+        pd = (self.pd_par, np.ascontiguousarray(ctl.q_target, dtype=float), ctl._time, sim.qpos.copy(),
+              sim.qvel.copy(), sim.leg_bias.copy())
+        return leg, pd
 
     def log_torques(self, steps: int) -> None:
         """From now on, record the torques applied at each of the next ``steps`` physics steps of every

@@ -25,12 +25,13 @@ def _wrap(a):
 def _leg_tick(i, qp, qv, qb, geo, ctl_par, gait_par, flags, kp, kd, com_b, inertia_inv, mass, rd_a,
               rd_clip, phase, seg_stance, stance, hold, held, dur_swing, liftoff, foothold,
               feet_w, x, u_w, last_tau, walk_time, holding, rd_y, rd_raw, x_prev, u_prev, feet_prev,
-              rd_valid, tau_out):
-    """One 1 kHz controller tick of world i (not an MPC tick): Controller.step without _plan_and_solve."""
+              rd_valid, tau_add, tau_out):
+    """One 1 kHz controller tick of world i (not an MPC tick): Controller.step without _plan_and_solve.
+    ``tau_add`` (N, 12): the joint residual's torques kp·δq, added where ``flags[4]``."""
     dt, swing_h, xy_start, xy_end, settle_kp, settle_kd = (ctl_par[0], ctl_par[1], ctl_par[2], ctl_par[3],
                                                            ctl_par[4], ctl_par[5])
     t_stance, t_swing, settle_tilt, settle_max = gait_par[0], gait_par[1], gait_par[2], gait_par[3]
-    stand_gait, has_rd, compensate, stance_bias = flags[0], flags[1], flags[2], flags[3]
+    stand_gait, has_rd, compensate, stance_bias, joint_res = flags[0], flags[1], flags[2], flags[3], flags[4]
     thigh, calf, frictionloss = geo[0], geo[1], geo[3]
     # ---- ground-truth state (RobotState.from_mujoco)
     w, qx, qy, qz = qp[3], qp[4], qp[5], qp[6]
@@ -233,6 +234,8 @@ def _leg_tick(i, qp, qv, qb, geo, ctl_par, gait_par, flags, kp, kd, com_b, inert
             if compensate:
                 bias = qb[k] if (stance_bias or not stance[i, leg]) else qb[k] * 0.0
                 t = ((t + bias) + geo[20 + k] * qd) + frictionloss * np.tanh(qd / 0.05)
+            if joint_res:
+                t = t + tau_add[i, k]
             if hld and (settle_kp > 0 or settle_kd > 0):
                 t = t + (settle_kp * (geo[32 + k] - qp[7 + k]) - settle_kd * qd)
             lim = geo[44 + k]
@@ -246,3 +249,15 @@ def _leg_tick(i, qp, qv, qb, geo, ctl_par, gait_par, flags, kp, kd, com_b, inert
     for k in range(12):
         last_tau[i, k] = tau_out[k]
     walk_time[i] += 0.0 if hld else dt
+
+
+@njit(cache=True)
+def _pd_tick(i, qp, qv, pd_par, q_target, limits, clock, tau_out):
+    """One 1 kHz tick of baseline-RL's joint PD for world i, the per-world form of
+    :meth:`~resloco.control.end_to_end.EndToEndController.step`: τ = k_p (q* − q) − k_d q̇, clipped to the
+    motor limits, and the controller's clock advanced by dt. ``pd_par``: (k_p, k_d, dt)."""
+    kp, kd = pd_par[0], pd_par[1]
+    for k in range(12):
+        t = kp * (q_target[i, k] - qp[7 + k]) - kd * qv[6 + k]
+        tau_out[k] = min(max(t, -limits[k]), limits[k])
+    clock[i] += pd_par[2]

@@ -94,6 +94,11 @@ class EnvConfig:
     curriculum level; an addition to Table I, whose payload sits at the trunk centre: the robustness
     scenario puts 6 kg on the head (x = 0.25), and π_RD cannot learn a pitch residual it never saw.
     (0, 0) keeps the centre."""
+    stand_prob: float = 0.0
+    """Probability that an episode's command is zero (the robot holds its place), drawn per episode from
+    its own generator (the Table I draws are unchanged): an addition to Table I, whose uniform command
+    almost never asks to stand (0.05 % of its draws lie within 0.1 m/s and 0.1 rad/s of zero on every
+    axis), while the robustness scenario (Table II) holds its place under the payload and the pushes."""
     dataset_dir: str | None = None
     """Collect residual-dynamics samples (o_RD, f̂) here while training; None disables."""
     dataset_max_samples: int | None = None
@@ -115,14 +120,15 @@ class EnvConfig:
     """baseline-RL's shaping terms (other variants ignore them)."""
     variant: str = "res-all"
     """The learned controller trained (:data:`resloco.residual.variants.VARIANTS`): its action space and
-    residual dynamics. The variants with a dynamics or joint action run the numpy leg loop."""
+    residual dynamics. Each runs the compiled leg loop (baseline-RL's ticks are its joint PD)."""
 
     def __post_init__(self):
         for name, ok, allowed in (("num_envs", self.num_envs >= 1, ">= 1"),
                                   ("episode_length", self.episode_length >= 1, ">= 1"),
                                   ("r_fail", self.r_fail <= 0, "<= 0 (the reward of a fall tick)"),
                                   ("dataset_env_stride", self.dataset_env_stride >= 1, ">= 1"),
-                                  ("level", 0.0 <= self.level <= 1.0, "0 to 1")):
+                                  ("level", 0.0 <= self.level <= 1.0, "0 to 1"),
+                                  ("stand_prob", 0.0 <= self.stand_prob <= 1.0, "0 to 1")):
             if not ok:
                 raise ValueError(f"env {name}={getattr(self, name)!r} is invalid; allowed: {allowed}")
         check_variant(self.variant)

@@ -50,6 +50,7 @@ from resloco.sim.batch import BatchSim
 from resloco.sim.randomize import (
     PAYLOAD_SEED_OFFSET,
     PUSH_SEED_OFFSET,
+    STAND_SEED_OFFSET,
     draw_payload_pos,
     draw_pushes,
     episode_rng,
@@ -138,9 +139,9 @@ class ResidualFootstepEnv(VecEnv):
             self.dataset = DatasetWriter(cfg.dataset_dir, cfg.writer_id, cfg.dataset_chunk, cfg.dataset_max_samples)
         self._f_prev = np.zeros((N, 12))
         self.loop = ClosedLoop(self.sim, self.ctl, "ground-truth",
-                               "compiled" if cfg.fused_leg_loop and not self.e2e else "numpy",
+                               "compiled" if cfg.fused_leg_loop else "numpy",
                                accelerometer=self.dataset is not None)
-        if cfg.fused_leg_loop and not self.e2e and self.loop.fused is None:
+        if cfg.fused_leg_loop and self.loop.fused is None:
             import warnings
 
             warnings.warn(f"compiled leg loop not used ({self.loop.why_numpy}); the numpy loop runs instead",
@@ -175,6 +176,13 @@ class ResidualFootstepEnv(VecEnv):
         rng = episode_rng(self.cfg.seed + PAYLOAD_SEED_OFFSET, int(i * 1_000_003 + self._episode_count[i]))
         return draw_payload_pos(rng, hx * self.level, hy * self.level)
 
+    def _stands(self, i: int) -> bool:
+        """Whether env i's current episode commands zero (``EnvConfig.stand_prob``; its own generator)."""
+        if self.cfg.stand_prob <= 0:
+            return False
+        rng = episode_rng(self.cfg.seed + STAND_SEED_OFFSET, int(i * 1_000_003 + self._episode_count[i]))
+        return bool(rng.uniform() < self.cfg.stand_prob)
+
     def set_level(self, level: float) -> None:
         """Curriculum level for the episodes that start from now on."""
         self._ranges = self.cfg.ranges.scaled(float(level))
@@ -198,7 +206,7 @@ class ResidualFootstepEnv(VecEnv):
             else:
                 self.sim.worlds[i].randomize(friction=p.friction, payload_mass=p.payload_mass,
                                              com_offset=tuple(p.com_offset), payload_pos=self._payload_pos[i])
-            self.cmd[i] = p.cmd
+            self.cmd[i] = 0.0 if self._stands(i) else p.cmd
             self.sim.worlds[i].set_pushes(self._pushes(i))
             one = np.arange(self.num_envs) == i
             m = self.cfg.controller.mpc

@@ -114,6 +114,9 @@ class ActionResidual:
     """Residual dynamics set by a policy (the ``dynamics`` part of its action): implements the
     controller's ``ResidualDynamics`` protocol, with v̇ and ω̇ rows (6:12) and zero rates (0:6)."""
 
+    held_between_mpc_ticks = True
+    """Its value changes only when the policy sets it: the compiled leg loop need not run it."""
+
     def __init__(self, num_envs: int):
         self.num_envs = num_envs
         self._f = np.zeros((num_envs, 12))

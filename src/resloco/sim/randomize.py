@@ -204,8 +204,9 @@ def draw_payload_pos(rng: np.random.Generator, hx: float, hy: float) -> tuple[fl
     return (float(rng.uniform(-hx, hx)), float(rng.uniform(-hy, hy)), 0.05)
 
 
-PUSH_SEED_OFFSET, PAYLOAD_SEED_OFFSET = 104_729, 224_737
-"""Added to the seed of the pushes' and the payload positions' own generators (:func:`episode_rng`), kept
+PUSH_SEED_OFFSET, PAYLOAD_SEED_OFFSET, STAND_SEED_OFFSET = 104_729, 224_737, 350_377
+"""Added to the seed of the pushes', the payload positions' and the stand-still draws' own generators
+(:func:`episode_rng`), kept
 apart from the Table I draws, in training and in ``resloco eval --disturbances train`` alike."""
 DISTURBANCES = ("none", "train")
 """Evaluation sets: ``none``, Table I only, the payload at the trunk centre, no pushes (the held-out set);
