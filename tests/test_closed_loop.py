@@ -228,3 +228,47 @@ def test_blind_footholds_stay_on_flat_ground_through_late_touchdowns():
     assert res["summary"]["success"]
     late = tr["t"] > 1.0
     assert np.abs(tr["heuristic"][late][..., 2] - go1.FOOT_RADIUS).max() < 0.03
+
+
+def _contact_forces_by_mujoco(w) -> np.ndarray:
+    """The oracle: mj_contactForce per foot-ground contact, rotated to the world, summed per foot."""
+    import mujoco
+
+    out, f6 = np.zeros((4, 3)), np.zeros(6)
+    for c in range(w.data.ncon):
+        con = w.data.contact[c]
+        for side, sign in ((0, -1.0), (1, 1.0)):
+            hit = np.flatnonzero(w.foot_geoms == con.geom[side])
+            if hit.size and con.geom[1 - side] in w.ground_geoms:
+                mujoco.mj_contactForce(w.model, w.data, c, f6)
+                out[hit[0]] += sign * (con.frame.reshape(3, 3).T @ f6[:3])
+    return out
+
+
+@pytest.mark.parametrize("cone", ["elliptic", "pyramidal"])
+def test_foot_contact_forces_match_mujoco_per_contact(cone):
+    """The feet's measured ground forces while trotting on rough ground carry the weight (about m g in
+    total, each foot's pushing up) and equal MuJoCo's mj_contactForce, contact by contact."""
+    from resloco.closed_loop import ClosedLoop
+    from resloco.control.controller import Controller
+    from resloco.sim.batch import BatchSim
+    from resloco.sim.terrain import TerrainConfig
+    from resloco.sim.world import WorldConfig
+
+    sim = BatchSim([WorldConfig(cone=cone), WorldConfig(cone=cone, terrain=TerrainConfig("rough", 0.06, seed=2))])
+    sim.reset()
+    ctl = Controller(2)
+    loop = ClosedLoop(sim, ctl)
+    loop.reset()
+    totals = []
+    for k in range(150):
+        loop.advance(np.array([[0.5, 0.0, 0.0]] * 2))
+        loop.observe()
+        if k >= 50:  # after settling, every period's last tick
+            f = sim.foot_contact_forces()
+            for i, w in enumerate(sim.worlds):
+                np.testing.assert_allclose(f[i], _contact_forces_by_mujoco(w), rtol=1e-12, atol=1e-9)
+            assert np.all(f[..., 2] > -1e-6)
+            totals.append(f[..., 2].sum(axis=1))
+    weight = sim.worlds[0].model.body_mass.sum() * 9.81
+    np.testing.assert_allclose(np.mean(totals, axis=0), weight, rtol=0.15)

@@ -21,7 +21,7 @@ from resloco.parallel import Backend
 
 def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, steps_per_env: int = 200,
                 rollouts: tuple[str, ...] = ("async", "sync"), numpy_leg_loop: bool = True, repeats: int = 3,
-                compiled_mpc: bool = True) -> dict:
+                compiled_mpc: bool = True, variant: str = "res-all") -> dict:
     """End-to-end PPO throughput (collection + update) on the Table I mixed terrain, beside the bare
     MuJoCo rate of the same worlds (no controller, no learning) measured in the same run.
 
@@ -34,10 +34,11 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
 
     Iterations as in training (200 steps per env, actor and critic updated); a run's figure is the
     median over the iterations after the first, whose 2 s all start from a reset: every robot settling
-    on four feet at once, with QPs twice the size of a trot's."""
+    on four feet at once, with QPs twice the size of a trot's. ``variant``: the learned controller trained
+    (:data:`resloco.residual.variants.VARIANTS`)."""
     c0 = ControllerConfig()
     fast_ctl = replace(c0, mpc=replace(c0.mpc, compiled=compiled_mpc))
-    env_cfg = EnvConfig(num_envs=num_envs, seed=123, controller=fast_ctl)
+    env_cfg = EnvConfig(num_envs=num_envs, seed=123, controller=fast_ctl, variant=variant)
     slow_cfg = replace(env_cfg, controller=replace(c0, mpc=replace(c0.mpc, compiled=False)), fused_leg_loop=False)
     # bare physics of the same worlds in one process: the per-core rate
     env = ResidualFootstepEnv(env_cfg)
@@ -64,6 +65,7 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
 
     main = rounds[int(np.argsort([r["fast"]["policy_steps_per_s"] for r in rounds])[len(rounds) // 2])]["fast"]
     out = {
+        "variant": variant,
         "rollout": rollouts[0],
         "compiled_mpc": compiled_mpc,
         "repeats": len(rounds),

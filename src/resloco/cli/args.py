@@ -208,6 +208,8 @@ class Bench:
     """train: worker processes."""
     repeats: int = 3
     """train: interleaved rounds (bare, fast, numpy)."""
+    variant: str = "res-all"
+    """train: the learned controller whose training is timed (``resloco train --env.variant``)."""
 
 
 @dataclass

@@ -237,7 +237,7 @@ def cmd_bench(a) -> int:
     if a.what == "control":
         out = bench_control(num_worlds=a.worlds, seconds=a.seconds)
     elif a.what == "train":
-        out = bench_train(num_envs=a.worlds, workers=a.workers, repeats=a.repeats)
+        out = bench_train(num_envs=a.worlds, workers=a.workers, repeats=a.repeats, variant=a.variant)
     else:
         out = bench_eval()
     text = json.dumps(out, indent=1)

@@ -97,19 +97,5 @@ class BatchSim:
         return low | tilt | body, shin
 
     def foot_contact_forces(self) -> np.ndarray:
-        """Measured ground forces on the feet, world frame, (N, 4, 3) (from MuJoCo's contact solver)."""
-        out = np.zeros((self.num_envs, 4, 3))
-        f6 = np.zeros(6)
-        for i, w in enumerate(self.worlds):
-            d = w.data
-            for c in range(d.ncon):
-                con = d.contact[c]
-                for side, sign in ((0, -1.0), (1, 1.0)):
-                    g = con.geom[side]
-                    hit = np.flatnonzero(w.foot_geoms == g)
-                    if hit.size and con.geom[1 - side] in w.ground_geoms:
-                        mujoco.mj_contactForce(w.model, d, c, f6)
-                        frame = con.frame.reshape(3, 3)
-                        # force of geom[0] on geom[1] in the contact frame; foot = geom[1] -> +
-                        out[i, hit[0]] += sign * (frame.T @ f6[:3])
-        return out
+        """Measured ground forces on the feet, world frame, (N, 4, 3) (:meth:`World.foot_contact_forces`)."""
+        return np.array([w.foot_contact_forces() for w in self.worlds]).reshape(self.num_envs, 4, 3)

@@ -209,6 +209,10 @@ class World:
         self._trunk_inertia0 = m.body_inertia[self.trunk_id].copy()
         self._trunk_ipos0 = m.body_ipos[self.trunk_id].copy() - np.asarray(cfg.com_offset)
         self._friction_geoms = np.r_[self.foot_geoms, self.ground_geoms]
+        self._foot_leg = np.full(m.ngeom, -1, dtype=np.intp)
+        self._foot_leg[self.foot_geoms] = np.arange(4)
+        self._is_ground = np.zeros(m.ngeom, dtype=bool)
+        self._is_ground[self.ground_geoms] = True
         self.payload_mass = cfg.payload_mass
         self.payload_attached = False
         self.pushes: tuple[Push, ...] = tuple(cfg.pushes)
@@ -285,6 +289,39 @@ class World:
                 f += p.force
         self.data.xfrc_applied[self.trunk_id, :3] = f
         self.next_event = self._next_event_after(t)
+
+    def foot_contact_forces(self) -> np.ndarray:
+        """Ground forces on the feet (4, 3), world frame, from MuJoCo's contact solver: for each foot-ground
+        contact, ``mj_contactForce``'s force in the contact frame rotated to the world, with the sign of the
+        ground pushing on the foot, summed per foot in contact order. With the elliptic cone that force is
+        the constraint force itself (the contact's rows of ``efc_force``), read for all contacts at once."""
+        out = np.zeros((4, 3))
+        d = self.data
+        if d.ncon == 0:
+            return out
+        con = d.contact
+        g = con.geom
+        on1 = (self._foot_leg[g[:, 1]] >= 0) & self._is_ground[g[:, 0]]  # foot = geom[1]: force on it is +
+        on0 = (self._foot_leg[g[:, 0]] >= 0) & self._is_ground[g[:, 1]]
+        hits = np.flatnonzero(on0 | on1)
+        if hits.size == 0:
+            return out
+        if self.cfg.cone == "elliptic":
+            adr, dim = con.efc_address[hits], con.dim[hits]
+            k = np.arange(3)
+            rows = (adr >= 0)[:, None] & (k[None, :] < dim[:, None])
+            f = np.where(rows, d.efc_force[np.where(rows, adr[:, None] + k, 0)], 0.0)
+        else:
+            f6 = np.zeros(6)
+            f = np.zeros((hits.size, 3))
+            for j, c in enumerate(hits):
+                mujoco.mj_contactForce(self.model, d, int(c), f6)
+                f[j] = f6[:3]
+        frame = con.frame[hits].reshape(-1, 3, 3)
+        fw = (frame[:, 0, :] * f[:, 0:1] + frame[:, 1, :] * f[:, 1:2]) + frame[:, 2, :] * f[:, 2:3]
+        leg = np.where(on1[hits], self._foot_leg[g[hits, 1]], self._foot_leg[g[hits, 0]])
+        np.add.at(out, leg, np.where(on1[hits], 1.0, -1.0)[:, None] * fw)
+        return out
 
     def bad_contact(self) -> tuple[bool, bool]:
         """(body, shin): whether a trunk / hip / thigh geom, and whether a calf (shin) geom, touches the
