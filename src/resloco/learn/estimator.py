@@ -72,7 +72,7 @@ def fit_estimator(actor: EstimatorMLPModel, optimizer: torch.optim.Optimizer, po
             (lv + lc).backward()
             optimizer.step()
             v_sum += float(lv.detach())
-            c_sum += float(lc)
+            c_sum += float(lc.detach())
         v_loss, c_loss = v_sum / mini_batches, c_sum / mini_batches
     optimizer.zero_grad(set_to_none=True)  # PPO's optimizer holds these parameters too: leave no gradient
     return {"estimator_velocity": v_loss, "estimator_contact": c_loss}
