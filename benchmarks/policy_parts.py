@@ -1,14 +1,20 @@
 """Which part of π_RF carries its success: the shipped policy on the validation episodes (seed 2000)
 with its foothold outputs zeroed or halved, or its phase outputs replaced by a constant, beside the
 best constant policy (res-const). Each variant is the checkpoint with rows of its output layer edited
-(mean actions only; the deterministic policy is evaluated).
+(mean actions only; the deterministic policy is evaluated). With ``--robustness``, the same variants in
+Table II's scenario instead (6 kg on the head, the four pushes): the nominal sequence's drift under the
+payload, and the seeded variants of the push sequence survived at 60 N and at the ``--forces`` given.
 
     python benchmarks/policy_parts.py [--episodes 100] [--jobs 2] > results/policy_parts.md
+    python benchmarks/policy_parts.py --robustness > results/policy_parts_robustness.md
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
+import json
 import os
 import tempfile
 
@@ -41,13 +47,18 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=2000)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--policy", default=None, help="π_RF checkpoint (default: the shipped one)")
+    ap.add_argument("--robustness", action="store_true", help="Table II's scenario instead of validation")
+    ap.add_argument("--forces", default="80,100", help="--robustness: push magnitudes (N) beside 60 N")
     a = ap.parse_args()
     src = a.policy or DEFAULT_POLICY
     variants = (("all (the policy)", {}), ("footholds zeroed, its phase", {"foothold_scale": 0.0}),
                 ("footholds halved, its phase", {"foothold_scale": 0.5}),
                 ("its footholds, constant phase 0.75", {"phase": 0.75}),
                 ("its footholds, constant phase 1.0", {"phase": 1.0}),
-                ("zero footholds, constant phase 0.75 (res-const)", {"foothold_scale": 0.0, "phase": 0.75}))
+                ("zero footholds, constant phase 1.0 (res-const)", {"foothold_scale": 0.0, "phase": 1.0}))
+    if a.robustness:
+        _robustness(src, variants, tuple(float(f) for f in a.forces.split(",") if f))
+        return
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for i, (name, kw) in enumerate(variants):
@@ -63,6 +74,32 @@ def main() -> None:
         fast = r["success_by_abs_vx"].get("1.2-inf")
         print(f"| {name} | {100 * r['success_rate_strict']:.0f} % | {100 * r['success_rate']:.0f} % | "
               f"{r['rms_vel_error_success_mean']:.3f} | {'-' if fast is None else f'{100 * fast:.0f} %'} |")
+
+
+def _robustness(src: str, variants, forces: tuple[float, ...], n: int = 5) -> None:
+    from resloco.experiments.robustness import robustness_experiment
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, (name, kw) in enumerate(variants):
+            pol = _edited(src, os.path.join(tmp, f"v{i}.pt"), **kw)
+            out = os.path.join(tmp, f"r{i}")
+            with contextlib.redirect_stdout(io.StringIO()):  # its own report; the table below sums them up
+                r = robustness_experiment(out=out, controllers=("res-all",), policy=pol, progress=False,
+                                          variants=n, push_forces=forces)["res-all"]
+            with open(os.path.join(out, "robustness.json")) as f:
+                got = json.load(f)
+            counts = [sum(got["variants"]["res-all"]["success_strict"])]
+            counts += [sum(got["push_sweep"][f"{f:g}"]["res-all"]["success_strict"]) for f in forces]
+            rows.append((name, r["drift_B"], r["pitch_rms_B"], counts))
+    heads = " | ".join(f"{f:g} N" for f in (60.0, *forces))
+    print(f"π_RF with parts of its output replaced, in Table II's scenario (6 kg on the head, four pushes): "
+          f"drift and pitch RMS under the payload (phase B) in the nominal sequence, and of {n} seeded "
+          "variants of the push sequence, those survived by the strict rule.\n")
+    print(f"| π_RF outputs used | drift B (m/s) | pitch RMS B (rad) | {heads} |")
+    print("| --- | --- | --- | " + " | ".join("---" for _ in (60.0, *forces)) + " |")
+    for name, drift, pitch, counts in rows:
+        print(f"| {name} | {drift:.3f} | {pitch:.3f} | " + " | ".join(f"{c} / {n}" for c in counts) + " |")
 
 
 if __name__ == "__main__":
