@@ -182,7 +182,8 @@ def test_resume_continues_the_curriculum_level(tmp_path):
 
 def test_validation_pass_keeps_the_best_policy(tmp_path):
     cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=1, ranges=FLAT), ppo=PPOConfig(num_steps_per_env=4),
-                      iterations=2, workers=1, save_every=1, val_every=1, val_episodes=2, val_duration=1.5)
+                      iterations=2, workers=1, save_every=1, val_every=1, val_episodes=2, val_duration=1.5,
+                      val_table2=1)
     out = str(tmp_path / "run")
     train(cfg, out, progress=False)
     train(replace(cfg, iterations=3, val_every=2), out, resume=True, progress=False)
@@ -190,6 +191,8 @@ def test_validation_pass_keeps_the_best_policy(tmp_path):
         rows = list(csv.DictReader(f))
     val = [r["val_success"] for r in rows]
     assert val[2] == "" and all(0.0 <= float(v) <= 1.0 for v in val[:2])  # iteration 2 is not a multiple of 2
+    assert [r["val_table2_strict"] in ("0", "1") for r in rows[:2]] == [True, True]
+    assert rows[2]["val_table2_strict"] == ""
     best = torch.load(os.path.join(out, "best.pt"), weights_only=False)
     assert best["iter"] == int(np.argmax([float(v) for v in val[:2]]))  # the first of the best
     assert os.path.exists(os.path.join(out, "val", "eval.md"))

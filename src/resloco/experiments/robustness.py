@@ -81,6 +81,23 @@ def phase_table(tr: dict, summary: dict, sc: RobustnessScenario) -> dict[str, st
     return out
 
 
+def survival_of(sc: RobustnessScenario, variants: int, controller: str, policy: str | None = None,
+                rd: str | None = None, estimator: str | None = None, rd_checkpoint: str | None = None) -> dict:
+    """One controller in the seeded variants 1..``variants`` of scenario ``sc``'s push sequence
+    (:meth:`RobustnessScenario.variant`): per variant, survived by the fall rule (``success``) and by the
+    strict one (``success_strict``), and its push magnitude (N). ``rd`` and ``estimator`` None: those of
+    the name ``controller[:rd[:estimator]]``."""
+    name, rd0, est0 = parse_variant(controller)
+    controller, rd, estimator = name, rd0 if rd is None else rd, est0 if estimator is None else estimator
+    eps = [EpisodeConfig(world=sc.variant(k).world(), cmd=(0.0, 0.0, 0.0), duration=sc.duration, seed=k)
+           for k in range(1, variants + 1)]
+    rs = run_episodes(eps, controller=controller, record=False, policy=policy, rd=rd, estimator=estimator,
+                      rd_checkpoint=rd_checkpoint)
+    return {"success": [r["summary"]["success"] for r in rs],
+            "success_strict": [r["summary"]["success_strict"] for r in rs],
+            "push_force": [float(np.linalg.norm(e.world.pushes[0].force)) for e in eps]}
+
+
 def default_controllers() -> tuple[str, ...]:
     """vanilla-mpc and res-dyn, plus res-all when the shipped π_RF checkpoint is present."""
 
@@ -113,17 +130,11 @@ def robustness_experiment(out: str = "runs/robustness", controllers=None,
                       "drift_B": planar_drift(tr, *scenario.phases()["B"])}
         traces[name] = tr
         np.savez_compressed(os.path.join(out, f"trace_{name.replace(':', '_')}.npz"), **tr)
+
     def survival(sc: RobustnessScenario) -> dict:
-        eps = [EpisodeConfig(world=sc.variant(k).world(), cmd=(0.0, 0.0, 0.0), duration=sc.duration, seed=k)
-               for k in range(1, variants + 1)]
-        got = {}
-        for name, (ctl, rd, est) in zip(controllers, parsed):
-            rs = run_episodes(eps, controller=ctl, record=False, policy=policy, rd=rd, estimator=est,
-                              rd_checkpoint=rd_checkpoint)
-            got[name] = {"success": [r["summary"]["success"] for r in rs],
-                         "success_strict": [r["summary"]["success_strict"] for r in rs],
-                         "push_force": [float(np.linalg.norm(e.world.pushes[0].force)) for e in eps]}
-        return got
+        return {name: survival_of(sc, variants, ctl, policy=policy, rd=rd, estimator=est,
+                                  rd_checkpoint=rd_checkpoint)
+                for name, (ctl, rd, est) in zip(controllers, parsed)}
 
     survived = survival(scenario) if variants > 0 else {}
     sweep = {f"{f:g}": survival(replace(scenario, push_force=float(f))) for f in push_forces} if variants > 0 else {}

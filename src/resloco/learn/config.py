@@ -305,11 +305,17 @@ class TrainConfig:
     address), and the validation as Ray tasks; None: local processes."""
     val_disturbances: str = "none"
     """``resloco eval --disturbances``: none (Table I only) or train (also pushes and payload positions)."""
+    val_table2: int = 5
+    """With each validation, also Table II's scenario (6 kg on the head, four 60 N pushes) in this many
+    seeded variants of the push sequence (``resloco experiment robustness``'s): the number survived by
+    the strict rule is ``val_table2_strict`` in the curve (0 disables). It is logged, not used to pick
+    ``best.pt``."""
 
     def __post_init__(self):
         for name, ok, allowed in (("val_every", self.val_every >= 0, ">= 0"),
                                   ("val_episodes", self.val_episodes >= 1, ">= 1"),
-                                  ("val_duration", self.val_duration > 0, "> 0")):
+                                  ("val_duration", self.val_duration > 0, "> 0"),
+                                  ("val_table2", self.val_table2 >= 0, ">= 0")):
             if not ok:
                 raise ValueError(f"train {name}={getattr(self, name)!r} is invalid; allowed: {allowed}")
         for name, lo in (("iterations", 1), ("workers", 1), ("save_every", 1)):

@@ -35,13 +35,14 @@ def plot_curve(out: str) -> str | None:
     steps = np.array([float(r["policy_steps"]) for r in rows]) / 1e6
     panels = [("mean_return", "mean episode return"), ("mean_episode_length", "mean episode length (ticks)"),
               ("fall_hazard", "falls per 1000 env steps"), ("level", "curriculum level"),
-              ("kl", "KL per update"), ("val_success", "validation success (deterministic)")]
+              ("kl", "KL per update"), ("val_success", "validation success (deterministic)"),
+              ("val_table2_strict", "Table II variants survived (strict)")]
     panels = [(k, lab) for k, lab in panels if any(r.get(k, "") != "" for r in rows)]
     fig, axs = plt.subplots(len(panels), 1, figsize=(7, 2.2 * len(panels) + 0.5), sharex=True)
     for ax, (key, label) in zip(np.atleast_1d(axs), panels):
         y = np.array([float(r[key]) if r.get(key, "") != "" else np.nan for r in rows])
         ok = ~np.isnan(y)  # validation rows are sparse: join their points
-        ax.plot(steps[ok], y[ok], lw=1, marker="o" if key == "val_success" else None, ms=3)
+        ax.plot(steps[ok], y[ok], lw=1, marker="o" if key.startswith("val_") else None, ms=3)
         ax.set_ylabel(label)
     axs[-1].set_xlabel("policy steps (millions)")
     axs[0].set_title(f"PPO for π_RF: {os.path.basename(os.path.abspath(out))}")

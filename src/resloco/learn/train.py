@@ -229,8 +229,10 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
             if cfg.val_every and ((it + 1) % cfg.val_every == 0 or first):
                 t_val = time.time()
                 val = _validate(runner, cfg, out, it)
-                rows[-1].update(val_success=val["success_rate"], val_rms_vel_error=val["rms_vel_error_mean"],
-                                val_s=time.time() - t_val)
+                rows[-1].update(val_success=val["success_rate"], val_rms_vel_error=val["rms_vel_error_mean"])
+                if cfg.val_table2:
+                    rows[-1]["val_table2_strict"] = _validate_table2(cfg, out)
+                rows[-1]["val_s"] = time.time() - t_val
                 if val["success_rate"] > val_best:
                     val_best = val["success_rate"]
                     _save(runner, os.path.join(out, "best.pt"), it)
@@ -363,6 +365,16 @@ def _validate(runner, cfg: TrainConfig, out: str, it: int) -> dict:
                    disturbances=cfg.val_disturbances, batch=-(-cfg.val_episodes // max(1, cfg.workers)),
                    verbose=False, ray=cfg.ray)
     return res[name]
+
+
+def _validate_table2(cfg: TrainConfig, out: str) -> int:
+    """Of ``cfg.val_table2`` seeded variants of Table II's push sequence, how many the policy just
+    validated (``val_policy.pt``, as its controller) survives by the strict rule."""
+    from resloco.experiments.robustness import RobustnessScenario, survival_of
+
+    got = survival_of(RobustnessScenario(), cfg.val_table2, cfg.env.variant,
+                      policy=os.path.join(out, "val_policy.pt"))
+    return int(sum(got["success_strict"]))
 
 
 def _save(runner, path: str, it: int) -> None:
