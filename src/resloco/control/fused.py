@@ -86,6 +86,17 @@ def _now(clock, ts) -> float:
 
 
 @njit(cache=True)
+def _keep_state(i, qp, qv, qb, qpos, qvel, bias):
+    """World i's qpos (19), qvel (18) and leg bias (12) into row i of the batch arrays."""
+    for j in range(19):
+        qpos[i, j] = qp[j]
+    for j in range(18):
+        qvel[i, j] = qv[j]
+    for j in range(12):
+        bias[i, j] = qb[j]
+
+
+@njit(cache=True)
 def _run(step_fn, clock, worlds, n_ticks, first_bare, done, addr, next_event, sim_t, sim_dt, sim_qpos, sim_qvel,
          sim_bias, sim_imu, sim_tau, copy_imu, acc_y, acc_a, has_acc, timers, geo, ctl_par, gait_par, flags,
          kp, kd, com_b, inertia_inv, mass, rd_a, rd_clip, phase, seg_stance, stance, hold, held, dur_swing,
@@ -123,12 +134,7 @@ def _run(step_fn, clock, worlds, n_ticks, first_bare, done, addr, next_event, si
                 _pd_tick(i, qp, qv, pd_par, q_target, geo[44:56], pd_clock, tau)
                 for j in range(12):
                     last_tau[i, j] = tau[j]
-                for j in range(19):
-                    last_qpos[i, j] = qp[j]
-                for j in range(18):
-                    last_qvel[i, j] = qv[j]
-                for j in range(12):
-                    last_bias[i, j] = qb[j]
+                _keep_state(i, qp, qv, qb, last_qpos, last_qvel, last_bias)
             else:
                 _leg_tick(i, qp, qv, qb, geo, ctl_par, gait_par, flags, kp, kd, com_b, inertia_inv, mass,
                           rd_a, rd_clip, phase, seg_stance, stance, hold, held, dur_swing, liftoff, foothold,
@@ -144,12 +150,7 @@ def _run(step_fn, clock, worlds, n_ticks, first_bare, done, addr, next_event, si
                 tau_logged[i] += 1
             step_fn(_ptr(addr[i, 0]), _ptr(addr[i, 1]))
             sim_t[i] += sim_dt
-            for j in range(19):
-                sim_qpos[i, j] = qp[j]
-            for j in range(18):
-                sim_qvel[i, j] = qv[j]
-            for j in range(12):
-                sim_bias[i, j] = qb[j]
+            _keep_state(i, qp, qv, qb, sim_qpos, sim_qvel, sim_bias)
             if copy_imu:
                 for j in range(nimu):
                     sim_imu[i, j] = sens[j]
