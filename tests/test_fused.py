@@ -134,8 +134,8 @@ def test_fused_joint_residual_fault_is_caught():
     cfg = EnvConfig(num_envs=2, seed=5, fused_leg_loop=False, variant="jpos-dynRL")
     a = ResidualFootstepEnv(cfg)
     b = ResidualFootstepEnv(replace(cfg, fused_leg_loop=True))
-    call = b.loop.fused._call
-    b.loop.fused._call = lambda *args: call(*args[:-1], np.zeros_like(args[-1]))  # the fault
+    arrays = b.loop.fused._leg_arrays
+    b.loop.fused._leg_arrays = lambda: (*arrays()[:-1], np.zeros((2, 12)))  # the fault: no kp·δq
     act = torch.full((2, a.num_actions), 0.5)
     for _ in range(40):  # past settling
         a.step(act)
