@@ -3,7 +3,8 @@ with its foothold outputs zeroed or halved, or its phase outputs replaced by a c
 best constant policy (res-const). Each variant is the checkpoint with rows of its output layer edited
 (mean actions only; the deterministic policy is evaluated). With ``--robustness``, the same variants in
 Table II's scenario instead (6 kg on the head, the four pushes): the nominal sequence's drift under the
-payload, and the seeded variants of the push sequence survived at 60 N and at the ``--forces`` given.
+payload, the seeded variants of the push sequence survived at 60 N and at the ``--forces`` given, and
+the ``--heldout`` variants at 60 N that no training run or checkpoint choice saw.
 
     python benchmarks/policy_parts.py [--episodes 100] [--jobs 2] > results/policy_parts.md
     python benchmarks/policy_parts.py --robustness > results/policy_parts_robustness.md
@@ -49,6 +50,7 @@ def main() -> None:
     ap.add_argument("--policy", default=None, help="π_RF checkpoint (default: the shipped one)")
     ap.add_argument("--robustness", action="store_true", help="Table II's scenario instead of validation")
     ap.add_argument("--forces", default="80,100", help="--robustness: push magnitudes (N) beside 60 N")
+    ap.add_argument("--heldout", type=int, default=20, help="--robustness: held-out variants at 60 N")
     a = ap.parse_args()
     src = a.policy or DEFAULT_POLICY
     variants = (("all (the policy)", {}), ("footholds zeroed, its phase", {"foothold_scale": 0.0}),
@@ -57,7 +59,7 @@ def main() -> None:
                 ("its footholds, constant phase 1.0", {"phase": 1.0}),
                 ("zero footholds, constant phase 1.0 (res-const)", {"foothold_scale": 0.0, "phase": 1.0}))
     if a.robustness:
-        _robustness(src, variants, tuple(float(f) for f in a.forces.split(",") if f))
+        _robustness(src, variants, tuple(float(f) for f in a.forces.split(",") if f), heldout=a.heldout)
         return
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -76,8 +78,8 @@ def main() -> None:
               f"{r['rms_vel_error_success_mean']:.3f} | {'-' if fast is None else f'{100 * fast:.0f} %'} |")
 
 
-def _robustness(src: str, variants, forces: tuple[float, ...], n: int = 5) -> None:
-    from resloco.experiments.robustness import robustness_experiment
+def _robustness(src: str, variants, forces: tuple[float, ...], n: int = 5, heldout: int = 20) -> None:
+    from resloco.experiments.robustness import HELDOUT_FIRST, robustness_experiment
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -86,20 +88,25 @@ def _robustness(src: str, variants, forces: tuple[float, ...], n: int = 5) -> No
             out = os.path.join(tmp, f"r{i}")
             with contextlib.redirect_stdout(io.StringIO()):  # its own report; the table below sums them up
                 r = robustness_experiment(out=out, controllers=("res-all",), policy=pol, progress=False,
-                                          variants=n, push_forces=forces)["res-all"]
+                                          variants=n, push_forces=forces, heldout=heldout)["res-all"]
             with open(os.path.join(out, "robustness.json")) as f:
                 got = json.load(f)
             counts = [sum(got["variants"]["res-all"]["success_strict"])]
             counts += [sum(got["push_sweep"][f"{f:g}"]["res-all"]["success_strict"]) for f in forces]
-            rows.append((name, r["drift_B"], r["pitch_rms_B"], counts))
+            held = sum(got["heldout"]["res-all"]["success_strict"]) if heldout else None
+            rows.append((name, r["drift_B"], r["pitch_rms_B"], counts, held))
     heads = " | ".join(f"{f:g} N" for f in (60.0, *forces))
+    if heldout:
+        heads += f" | held-out {HELDOUT_FIRST}-{HELDOUT_FIRST + heldout - 1}, 60 N"
     print(f"π_RF with parts of its output replaced, in Table II's scenario (6 kg on the head, four pushes): "
           f"drift and pitch RMS under the payload (phase B) in the nominal sequence, and of {n} seeded "
           "variants of the push sequence, those survived by the strict rule.\n")
     print(f"| π_RF outputs used | drift B (m/s) | pitch RMS B (rad) | {heads} |")
-    print("| --- | --- | --- | " + " | ".join("---" for _ in (60.0, *forces)) + " |")
-    for name, drift, pitch, counts in rows:
-        print(f"| {name} | {drift:.3f} | {pitch:.3f} | " + " | ".join(f"{c} / {n}" for c in counts) + " |")
+    print("| --- | --- | --- | " + " | ".join("---" for _ in (60.0, *forces)) + (" | ---" if heldout else "")
+          + " |")
+    for name, drift, pitch, counts, held in rows:
+        cells = [f"{c} / {n}" for c in counts] + ([f"{held} / {heldout}"] if heldout else [])
+        print(f"| {name} | {drift:.3f} | {pitch:.3f} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":

@@ -65,6 +65,7 @@ def test_res_dyn_run_plots_the_residual(tmp_path, capsys):
         (["experiment", "robustness", "--controllers", "res-all:magic"], "magic"),
         (["experiment", "robustness", "--push-sweep", "40,inf"], "inf"),
         (["experiment", "robustness", "--push-sweep", "40,-5"], "-5"),
+        (["experiment", "robustness", "--heldout-variants", "-3"], "--heldout-variants -3"),
         (["train", "--ppo.critic-warmup", "-2"], "critic_warmup=-2"),
         (["train", "--ppo.schedule", "cosine"], "cosine"),
         (["train", "--curriculum.start", "1.5"], "1.5"),

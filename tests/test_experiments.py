@@ -128,6 +128,23 @@ def test_push_sequence_variants_are_seeded_shuffles_of_the_scenario():
     assert len({v.directions for v in vs}) > 1 and len({v.push_force for v in vs}) == 5
 
 
+def test_heldout_variants_are_not_the_validation_ones_and_their_interval_is_wilsons():
+    from resloco.experiments.robustness import HELDOUT_FIRST, RobustnessScenario, wilson
+    from resloco.learn.config import TrainConfig
+
+    sc = RobustnessScenario()
+    val = {sc.variant(k) for k in range(1, TrainConfig().val_table2 + 1)}
+    held = {sc.variant(k) for k in range(HELDOUT_FIRST, HELDOUT_FIRST + 20)}
+    assert len(held) == 20 and not val & held
+    # the textbook value: 8 of 10 gives 0.490-0.943; the interval always holds the point estimate
+    lo, hi = wilson(8, 10)
+    assert (round(lo, 3), round(hi, 3)) == (0.490, 0.943)
+    for k in range(21):
+        lo, hi = wilson(k, 20)
+        assert 0.0 <= lo <= k / 20 <= hi <= 1.0
+    assert wilson(0, 20)[0] == 0.0 and wilson(20, 20)[1] == 1.0
+
+
 def _gait_trace(stance_times, dt=0.01, t_end=4.0):
     """A synthetic 100 Hz trace: leg 0 in stance over the given (start, end) intervals, leg 1 opposite."""
     t = np.arange(0.0, t_end, dt)

@@ -163,6 +163,9 @@ class Experiment:
     """robustness: push magnitudes (N) of the push-magnitude sweep, each on the --variants; "" for none."""
     variants: int = 5
     """robustness: seeded variants of the push sequence (shuffled order, magnitude x U[0.8, 1.2])."""
+    heldout_variants: int = 20
+    """robustness: further variants (seeds from 101 on) that training's validation never runs, so that
+    a checkpoint kept for its Table II validation is tested on variants it was not chosen by; 0 for none."""
     out: str | None = None
     """Output folder (default: runs/NAME)."""
     policy: str | None = None

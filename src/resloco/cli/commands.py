@@ -86,13 +86,15 @@ def cmd_experiment(a) -> int:
         names = _names(a.controllers)
         if not 0 <= a.variants <= 1000:
             raise ValueError(f"--variants {a.variants} out of range; allowed: 0 to 1000")
+        if not 0 <= a.heldout_variants <= 1000:
+            raise ValueError(f"--heldout-variants {a.heldout_variants} out of range; allowed: 0 to 1000")
         for f in a.push_sweep:
             if not 0 < f <= MAX_PUSH_FORCE:
                 raise ValueError(f"--push-sweep value {f:g} is invalid; allowed: numbers in (0, {MAX_PUSH_FORCE:g}] N")
         forces = list(a.push_sweep)
         robustness_experiment(out, controllers=names, policy=a.policy, rd_checkpoint=a.rd_checkpoint,
                               scenario=RobustnessScenario(payload_mass=a.payload, push_force=a.push_force),
-                              variants=a.variants, push_forces=tuple(forces))
+                              variants=a.variants, push_forces=tuple(forces), heldout=a.heldout_variants)
     elif a.name == "rd-compare":
         from resloco.experiments.rd_compare import rd_compare_experiment
 

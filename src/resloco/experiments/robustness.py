@@ -29,6 +29,10 @@ PAPER_TABLE_II = {"vanilla-mpc": ("0.0216", "failed", "failed"), "res-dyn": ("0.
 VARIANT_SEED = 7000
 """Seed base of the push-sequence variants (:meth:`RobustnessScenario.variant`)."""
 
+HELDOUT_FIRST = 101
+"""First of the held-out variants (101, 102, ...): training's validation runs variants 1..5 of Table II
+(``TrainConfig.val_table2``) and keeps checkpoints by them, so those five cannot also be the test."""
+
 
 @dataclass(frozen=True)
 class RobustnessScenario:
@@ -82,15 +86,16 @@ def phase_table(tr: dict, summary: dict, sc: RobustnessScenario) -> dict[str, st
 
 
 def survival_of(sc: RobustnessScenario, variants: int, controller: str, policy: str | None = None,
-                rd: str | None = None, estimator: str | None = None, rd_checkpoint: str | None = None) -> dict:
-    """One controller in the seeded variants 1..``variants`` of scenario ``sc``'s push sequence
+                rd: str | None = None, estimator: str | None = None, rd_checkpoint: str | None = None,
+                first: int = 1) -> dict:
+    """One controller in the seeded variants first..first + ``variants`` − 1 of scenario ``sc``'s push sequence
     (:meth:`RobustnessScenario.variant`): per variant, survived by the fall rule (``success``) and by the
     strict one (``success_strict``), and its push magnitude (N). ``rd`` and ``estimator`` None: those of
     the name ``controller[:rd[:estimator]]``."""
     name, rd0, est0 = parse_variant(controller)
     controller, rd, estimator = name, rd0 if rd is None else rd, est0 if estimator is None else estimator
     eps = [EpisodeConfig(world=sc.variant(k).world(), cmd=(0.0, 0.0, 0.0), duration=sc.duration, seed=k)
-           for k in range(1, variants + 1)]
+           for k in range(first, first + variants)]
     rs = run_episodes(eps, controller=controller, record=False, policy=policy, rd=rd, estimator=estimator,
                       rd_checkpoint=rd_checkpoint)
     return {"success": [r["summary"]["success"] for r in rs],
@@ -107,13 +112,15 @@ def default_controllers() -> tuple[str, ...]:
 def robustness_experiment(out: str = "runs/robustness", controllers=None,
                           scenario: RobustnessScenario = RobustnessScenario(), policy: str | None = None,
                           progress: bool = True, rd_checkpoint: str | None = None, variants: int = 0,
-                          push_forces: tuple[float, ...] = ()) -> dict:
+                          push_forces: tuple[float, ...] = (), heldout: int = 0) -> dict:
     """Each controller is a variant "controller[:rd[:estimator]]" as in ``resloco eval``. With
     ``variants`` > 0 each controller also runs that many seeded variants of the push sequence
     (:meth:`RobustnessScenario.variant` 1..variants): how many it survives, by the fall rule and the strict
     one (no shin contact either), goes into ``variants`` of the result and below the table.
     ``push_forces``: the same variants again with the sequence's magnitude set to each of these forces
     (N) before the variant's ±20 % (the push-magnitude sweep, ``push_sweep`` of the result).
+    ``heldout`` > 0: that many more variants from :data:`HELDOUT_FIRST` on, which no training or
+    checkpoint choice has seen (``heldout`` of the result, with a 95 % Wilson interval in the table).
     Below the table, how each controller's footstep residual reacts to each push (:func:`reactions`)."""
     controllers = default_controllers() if controllers is None else tuple(controllers)
     parsed = variants_of(controllers)
@@ -131,17 +138,19 @@ def robustness_experiment(out: str = "runs/robustness", controllers=None,
         traces[name] = tr
         np.savez_compressed(os.path.join(out, f"trace_{name.replace(':', '_')}.npz"), **tr)
 
-    def survival(sc: RobustnessScenario) -> dict:
-        return {name: survival_of(sc, variants, ctl, policy=policy, rd=rd, estimator=est,
-                                  rd_checkpoint=rd_checkpoint)
+    def survival(sc: RobustnessScenario, n: int = variants, first: int = 1) -> dict:
+        return {name: survival_of(sc, n, ctl, policy=policy, rd=rd, estimator=est,
+                                  rd_checkpoint=rd_checkpoint, first=first)
                 for name, (ctl, rd, est) in zip(controllers, parsed)}
 
     survived = survival(scenario) if variants > 0 else {}
+    held = survival(scenario, heldout, HELDOUT_FIRST) if heldout > 0 else {}
     sweep = {f"{f:g}": survival(replace(scenario, push_force=float(f))) for f in push_forces} if variants > 0 else {}
     react = {name: reactions(tr, scenario) for name, tr in traces.items()}
     write_json(os.path.join(out, "robustness.json"), {"scenario": scenario, "rows": rows, "variants": survived,
-                                                      "push_sweep": sweep, "reactions": react})
-    md = _table_md(rows, scenario) + _variants_md(survived) + _sweep_push_md(sweep) + _reactions_md(react)
+                                                      "heldout": held, "push_sweep": sweep, "reactions": react})
+    md = (_table_md(rows, scenario) + _variants_md(survived) + _heldout_md(held) + _sweep_push_md(sweep)
+          + _reactions_md(react))
     with open(os.path.join(out, "table2.md"), "w") as f:
         f.write(md)
     plot_fig3(traces, scenario, os.path.join(out, "fig3.png"))
@@ -324,6 +333,30 @@ def _variants_md(survived: dict) -> str:
              "| --- | --- | --- |"]
     for name, v in survived.items():
         lines.append(f"| {name} | {sum(v['success'])} / {n} | {sum(v['success_strict'])} / {n} |")
+    return "\n".join(lines) + "\n"
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of a binomial proportion k / n (95 % for z = 1.96)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    c = (p + z * z / (2 * n)) / (1 + z * z / n)
+    h = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return float(max(0.0, c - h)), float(min(1.0, c + h))
+
+
+def _heldout_md(held: dict) -> str:
+    if not held:
+        return ""
+    n = len(next(iter(held.values()))["success"])
+    lines = ["", f"{n} held-out variants ({HELDOUT_FIRST} to {HELDOUT_FIRST + n - 1}; no training run or checkpoint "
+             "choice saw them): survived, strict, with its 95 % Wilson interval; lenient.", "",
+             "| controller | strict | 95 % interval | lenient |", "| --- | --- | --- | --- |"]
+    for name, v in held.items():
+        k = int(sum(v["success_strict"]))
+        lo, hi = wilson(k, n)
+        lines.append(f"| {name} | {k} / {n} | {100 * lo:.0f}-{100 * hi:.0f} % | {sum(v['success'])} / {n} |")
     return "\n".join(lines) + "\n"
 
 
