@@ -136,6 +136,21 @@ def test_an_output_that_cannot_be_written_is_a_one_line_error(capsys, tmp_path):
     assert len(err.splitlines()) == 1 and str(blocker) in err
 
 
+@pytest.mark.parametrize("command", ["train", "eval"])
+def test_ctrl_c_is_one_line_with_the_resume_hint_for_training(command, capsys, monkeypatch, tmp_path):
+    from resloco import cli
+
+    def interrupted(a):
+        raise KeyboardInterrupt
+
+    monkeypatch.setitem(cli.COMMANDS, command, interrupted)
+    code = main([command, "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert code == 130
+    assert err.splitlines() == [f"resloco {command}: interrupted"
+                                + (" (continue from the last checkpoint with --resume)" if command == "train" else "")]
+
+
 class _Payload:
     """Pickles to a call that would create a marker file when unpickled."""
 

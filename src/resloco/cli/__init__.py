@@ -159,6 +159,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except BrokenPipeError:  # the output went to a pager or `head` that closed early
         return 0
+    except KeyboardInterrupt:  # Ctrl-C: one line, not a traceback; files are written atomically
+        hint = " (continue from the last checkpoint with --resume)" if name == "train" else ""
+        print(f"resloco {name}: interrupted{hint}", file=sys.stderr)
+        return 130
     except OSError as e:  # an output that cannot be written, an input that cannot be read
         where = f": {e.filename}" if e.filename else ""
         print(f"resloco {name}: error: {e.strerror or e}{where}", file=sys.stderr)
