@@ -193,6 +193,30 @@ def test_payload_cells_read_m_p_as_the_trunk_total_mass():
     assert r.payload_mass == pytest.approx((-0.1 * m, 0.8 * m)) and r.bumpiness == (0.0, 0.2)
 
 
+def test_ablation_takes_each_learned_row_from_its_table3_run(tmp_path, monkeypatch):
+    from resloco.experiments import ablation, evaluate
+
+    for name in ("phase", "res-all"):
+        d = tmp_path / name / "seed1"
+        d.mkdir(parents=True)
+        (d / "best.pt").write_bytes(b"")
+    (tmp_path / "fpos-phase" / "seed0").mkdir(parents=True)  # a run without best.pt is not used
+    pol = ablation.table3_policies(str(tmp_path), seed=1)
+    assert pol == {"phase": str(tmp_path / "phase" / "seed1" / "best.pt"),
+                   "res-all": str(tmp_path / "res-all" / "seed1" / "best.pt")}
+    assert ablation.table3_policies(str(tmp_path), seed=0) == {} and ablation.table3_policies(None) == {}
+    monkeypatch.setattr(ablation, "available_controllers", lambda: ablation.CONTROLLERS)  # nothing shipped
+    rows = ablation.table3_controllers(pol)
+    # the paper's row order, the model-based rows always, phase because it has a run, fpos-phase not
+    assert rows == ["res-all", "phase", "vanilla-mpc", "resdyn-window", "res-dyn", "res-const"]
+    # run_variants hands each controller its own checkpoint, the others the common one
+    seen = []
+    monkeypatch.setattr(evaluate, "_run_batch", lambda task: seen.append((task[0][0], task[2])) or [{}] * len(task[1]))
+    eps = ablation.ablation_set(2.0, n=2)
+    evaluate.run_variants(["phase", "res-all:learned", "vanilla-mpc"], eps, policy="common.pt", policies=pol, batch=2)
+    assert seen == [("phase", pol["phase"]), ("res-all", pol["res-all"]), ("vanilla-mpc", "common.pt")]
+
+
 def test_ablation_and_weights_quick_modes_write_their_tables(tmp_path):
     import json
 
@@ -310,7 +334,7 @@ def _pid(_):
 
 def test_learning_curves_are_averaged_over_seeds_and_timed_to_90_percent(tmp_path):
     """Two synthetic seeds of one variant: the mean's final value, its range, the steps at which the mean
-    first reaches 90 % of it, and the validation success at the end."""
+    first reaches 90 % of it, the steps to curriculum level 1, and the validation points the seeds share."""
     from resloco.experiments.learning import find_runs, learning_experiment, smooth, steps_to_fraction
     from resloco.learn.curves import write_curve
 
@@ -318,8 +342,12 @@ def test_learning_curves_are_averaged_over_seeds_and_timed_to_90_percent(tmp_pat
     assert steps_to_fraction(np.arange(5.0), np.array([0.0, 0.5, 0.95, 1.0, 1.0])) == 2.0
     assert steps_to_fraction(np.arange(3.0), np.zeros(3)) is None
     for seed, scale in ((0, 1.0), (1, 0.8)):
+        last = 99 if seed == 0 else 79  # seed 1 has one validation point fewer
         rows = [{"iteration": i, "policy_steps": (i + 1) * 1000, "tracking_reward": scale * min(1.0, i / 50),
-                 "val_success": 0.5 + 0.1 * seed if i == 99 else ""} for i in range(100)]
+                 "level": min(1.0, 0.2 + 0.01 * i * (1 + seed)),
+                 "val_success": 0.5 + 0.1 * seed + 0.002 * i if i % 20 == 19 and i <= last else "",
+                 "val_rms_vel_error": 0.4 - 0.001 * i + 0.1 * seed if i % 20 == 19 and i <= last else ""}
+                for i in range(100)]
         (tmp_path / "runs" / "phase" / f"seed{seed}").mkdir(parents=True)
         write_curve(str(tmp_path / "runs" / "phase" / f"seed{seed}" / "curve.csv"), rows)
     assert list(find_runs(str(tmp_path / "runs"))) == ["phase"]
@@ -328,8 +356,19 @@ def test_learning_curves_are_averaged_over_seeds_and_timed_to_90_percent(tmp_pat
     assert (res["final_low"], res["final_high"]) == (pytest.approx(0.8), pytest.approx(1.0))
     # the smoothed mean reaches 0.81 at about iteration 45 + the 10-iteration lag / 2
     assert 45_000 < res["steps_to_90"] < 55_000
-    assert res["val_success_end_mean"] == pytest.approx(0.55)
-    assert "| phase | 2 |" in (tmp_path / "out" / "learning.md").read_text()
+    # level 1 at iteration 80 for seed 0 and 40 for seed 1
+    assert res["steps_to_level_1"] == [81_000.0, 41_000.0]
+    assert res["val_success_end"] == [pytest.approx(0.698), pytest.approx(0.758)]
+    val = res["validation"]
+    # the shared validation steps end at seed 1's last point, iteration 79
+    assert val["steps"] == [20_000.0, 40_000.0, 60_000.0, 80_000.0]
+    assert val["success_mean"][-1] == pytest.approx(0.5 + 0.05 + 0.002 * 79)
+    assert (val["success_end_low"], val["success_end_high"]) == (pytest.approx(0.658), pytest.approx(0.758))
+    assert val["rms_mean"][0] == pytest.approx(0.4 - 0.019 + 0.05)
+    # 90 % of the final 0.708 is 0.637: reached at iteration 59 (0.668), not at 39 (0.628)
+    assert val["steps_to_90"] == 60_000.0
+    md = (tmp_path / "out" / "learning.md").read_text()
+    assert "| phase | 2 |" in md and "0.08 M, 0.04 M" in md
     assert (tmp_path / "out" / "fig7.png").stat().st_size > 0
     with pytest.raises(ValueError, match="no training runs"):
         learning_experiment(str(tmp_path / "out2"), root=str(tmp_path / "none"), verbose=False)

@@ -140,7 +140,11 @@ class Experiment:
     """ablation, weights, ood: 4 episodes of 3 s per cell; learning: two tiny trainings each of res-all and
     phase (a check that the protocol runs)."""
     runs: str = "checkpoints/learning"
-    """learning: the folder of the training runs, RUNS/VARIANT/seedK (one ``resloco train --out`` each)."""
+    """learning, ablation: the folder of the Table III-preset training runs, RUNS/VARIANT/seedK (one
+    ``resloco train --out`` each); ablation runs each learned controller's RUNS/NAME/seedK/best.pt where
+    it exists, else its shipped checkpoint ("" for the shipped ones only)."""
+    run_seed: int = 0
+    """ablation: the K of RUNS/NAME/seedK."""
     jobs: int = 2
     """ablation, weights, ood: processes."""
     ray: str | None = None

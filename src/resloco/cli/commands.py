@@ -123,8 +123,11 @@ def cmd_experiment(a) -> int:
         if a.name == "ablation":
             if a.trunk_mass is not None and not 0 < a.trunk_mass <= 50:
                 raise ValueError(f"--trunk-mass {a.trunk_mass} out of range; allowed: 0 < M <= 50 kg")
+            if a.run_seed < 0:
+                raise ValueError(f"--run-seed {a.run_seed} must be >= 0")
             ab.ablation_experiment(out, controllers=names, episodes=n, policy=a.policy, jobs=a.jobs,
-                                   rd_checkpoint=a.rd_checkpoint, trunk=a.trunk_mass, duration=duration, ray=a.ray)
+                                   rd_checkpoint=a.rd_checkpoint, trunk=a.trunk_mass, duration=duration, ray=a.ray,
+                                   runs=a.runs or None, run_seed=a.run_seed)
         else:
             extra = {}
             for spec in a.extra_policy:

@@ -17,10 +17,11 @@ from __future__ import annotations
 
 import os
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
-from resloco.controllers import DEFAULT_POLICY, available_controllers
+from resloco.controllers import CONTROLLERS, DEFAULT_POLICY, LEARNED_BASELINES, available_controllers
 from resloco.experiments.episode import EpisodeConfig
 from resloco.experiments.evaluate import EVAL_CMD_RAMP, paired_against, run_variants, variant_stats
 from resloco.files import write_json, write_report
@@ -40,6 +41,13 @@ PAPER_TABLE_III = {
     "resdyn-window": ("0.309 (39%)", "0.293 (30%)", "0.282 (14%)"),
 }
 """The paper's Table III cells, "RMS velocity error (success rate)", at M_p = 1.75M, 2M, 2.25M."""
+
+TABLE_III_ROWS = ("res-all", "fpos-phase-dynRL", "jpos-dynRL", "fpos-phase", "phase", "baseline-RL",
+                  "vanilla-mpc", "resdyn-window", "res-dyn", "res-const")
+"""The rows in the paper's order, then our two references (res-dyn, res-const), which the paper has not."""
+TABLE_III_RUNS = "checkpoints/learning"
+"""Where the learned controllers trained on Table III's preset are: RUNS/NAME/seedK
+(``benchmarks/train_learning.sh``)."""
 
 PAYLOAD_CELLS = (1.75, 2.0, 2.25)
 ABLATION_CMD = (1.0, 0.0, 1.0)
@@ -104,6 +112,28 @@ def terrain_stats(height: float = ABLATION_TERRAIN_HEIGHT, seeds=range(5)) -> di
             "max_vertex_step": float(max(steps))}
 
 
+def table3_policies(runs: str | None = TABLE_III_RUNS, seed: int = 0) -> dict[str, str]:
+    """The policy of each learned controller trained on Table III's preset, ``RUNS/NAME/seedK/best.pt``
+    (the run's best deterministic validation), for the names that have one."""
+    if not runs:
+        return {}
+    out = {}
+    for name in ("res-all",) + LEARNED_BASELINES:
+        path = os.path.join(runs, name, f"seed{seed}", "best.pt")
+        if os.path.exists(path):
+            out[name] = path
+    return out
+
+
+def table3_controllers(policies: dict[str, str]) -> list[str]:
+    """Every controller that runs here, in Table III's row order: the model-based ones, and each learned
+    one with a Table III-preset run (``policies``) or a shipped checkpoint."""
+    have = set(CONTROLLERS) | set(available_controllers()) | set(policies)
+    if "res-all" not in policies and not os.path.exists(DEFAULT_POLICY):
+        have.discard("res-all")
+    return [c for c in TABLE_III_ROWS if c in have]
+
+
 def _cell(r: dict) -> str:
     ok = r["success_rate"]
     e = r.get("rms_vel_error_success_mean")
@@ -113,33 +143,50 @@ def _cell(r: dict) -> str:
 def ablation_experiment(out: str = "runs/ablation", controllers=None, episodes: int = 100,
                         cells=PAYLOAD_CELLS, policy: str | None = None, rd_checkpoint: str | None = None,
                         jobs: int = 2, trunk: float | None = None, duration: float = 10.0,
-                        verbose: bool = True, ray: str | None = None) -> dict:
-    """Table III: every controller at every payload cell (by default every one that runs here: the
-    model-based ones and each learned baseline with a shipped checkpoint); cells "RMS over successful episodes (success;
-    strict)", the paper's beside, and paired comparisons against res-all where it is among them."""
-
+                        verbose: bool = True, ray: str | None = None, runs: str | None = TABLE_III_RUNS,
+                        run_seed: int = 0) -> dict:
+    """Table III: every controller at every payload cell (by default every one that runs here, in the
+    paper's row order); cells "RMS over successful episodes (success; strict)", the paper's beside, and
+    paired comparisons against res-all where it is among them. Each learned controller runs its policy
+    trained on Table III's preset, ``runs/NAME/seed{run_seed}/best.pt``, where that run exists, else its
+    shipped checkpoint (``policy``, if given, replaces res-all's); the report names each row's policy."""
+    policies = table3_policies(runs, run_seed)
+    if policy:
+        policies["res-all"] = policy
     if controllers is None:
-        controllers = [c for c in available_controllers() if c != "res-all" or policy or os.path.exists(DEFAULT_POLICY)]
+        controllers = table3_controllers(policies)
     controllers = list(controllers)
     os.makedirs(out, exist_ok=True)
     result = {}
     for k in cells:
         eps = ablation_set(k, episodes, duration=duration, trunk=trunk)
-        runs = run_variants(controllers, eps, policy=policy, rd_checkpoint=rd_checkpoint, jobs=jobs, ray=ray,
-                            batch=max(1, -(-episodes // max(jobs, 1))))
+        done = run_variants(controllers, eps, policies=policies, rd_checkpoint=rd_checkpoint, jobs=jobs,
+                            ray=ray, batch=max(1, -(-episodes // max(jobs, 1))))
         vx = np.array([abs(e.cmd[0]) for e in eps])
-        stats = {c: variant_stats(runs[c], vx) for c in controllers}
+        stats = {c: variant_stats(done[c], vx) for c in controllers}
         base = "res-all" if "res-all" in stats else None
         result[f"{k:g}"] = {"payload_kg": payload_for(k, trunk), "stats": stats,
                             "paired_vs_res_all": paired_against(stats, base) if base else {}}
     ts = terrain_stats()
+    used = {c: _policy_of(c.split(":")[0], policies) for c in controllers}
     write_json(os.path.join(out, "ablation.json"), {"cells": result, "terrain": ts, "episodes": episodes,
-                                                    "seed": ABLATION_SEED})
-    write_report(os.path.join(out, "table3.md"), _ablation_md(result, controllers, episodes, ts), verbose)
+                                                    "seed": ABLATION_SEED, "policies": used})
+    write_report(os.path.join(out, "table3.md"), _ablation_md(result, controllers, episodes, ts, used), verbose)
     return result
 
 
-def _ablation_md(result: dict, controllers, episodes: int, ts: dict) -> str:
+def _policy_of(name: str, policies: dict[str, str]) -> str | None:
+    """The checkpoint a controller ran (None for the model-based ones)."""
+    from resloco.controllers import default_policy
+
+    if name not in policies and name != "res-all" and name not in LEARNED_BASELINES:
+        return None
+    path = policies.get(name) or default_policy(name)
+    root = str(Path(__file__).resolve().parents[3])
+    return os.path.relpath(path, root) if os.path.isabs(path) and path.startswith(root) else path
+
+
+def _ablation_md(result: dict, controllers, episodes: int, ts: dict, used: dict | None = None) -> str:
     cells = list(result)
     lines = [f"Table III protocol: rough terrain h_env {ABLATION_TERRAIN_HEIGHT:g} m, command v_x 1.0 m/s, "
              "ω_z 1.0 rad/s, "
@@ -164,6 +211,9 @@ def _ablation_md(result: dict, controllers, episodes: int, ts: dict) -> str:
                 cells_md.append(f"{p['only_this']} / {p['only_first']}, p = {p['p_sign_test']:.3f} "
                                 f"({p['only_this_strict']} / {p['only_first_strict']}, {p['p_sign_test_strict']:.3f})")
             lines.append(f"| {c} | " + " | ".join(cells_md) + " |")
+    learned = [(c, p) for c, p in (used or {}).items() if p]
+    if learned:
+        lines += ["", "Policies: " + "; ".join(f"{c} `{p}`" for c, p in learned) + "."]
     lines += ["", f"Terrain at h_env {ts['h_env']:g} m: vertex spacing {ts['spacing']:.3f} m, slope median "
               f"{ts['slope_median_deg']:.1f}°, 95th percentile {ts['slope_p95_deg']:.1f}°, "
               f"max {ts['slope_max_deg']:.1f}°; "

@@ -212,16 +212,20 @@ def eval_markdown(result: dict, paired: dict, vx: np.ndarray, head: str, terrain
 
 def run_variants(controllers, eps: list[EpisodeConfig], policy: str | None = None, rd_checkpoint: str | None = None,
                  jobs: int = 1, batch: int = 50, progress: bool = False, ray: str | None = None,
-                 backend: Backend | None = None) -> dict[str, list[dict]]:
+                 backend: Backend | None = None, policies: dict[str, str] | None = None) -> dict[str, list[dict]]:
     """The episode summaries of every variant "controller[:rd[:estimator]]" on the episodes ``eps``, cut
     into batches of ``batch``; ``jobs`` > 1 runs the (variant, batch) pieces in that many processes, ``ray``
     as Ray tasks (:class:`resloco.parallel.Backend`). The pieces are the same either way, so the results
-    do not depend on ``jobs`` or ``ray``. ``backend`` replaces the one ``jobs`` and ``ray`` make."""
+    do not depend on ``jobs`` or ``ray``. ``backend`` replaces the one ``jobs`` and ``ray`` make.
+    ``policies`` maps a controller name to its own policy checkpoint (the others take ``policy``)."""
     backend = Backend(jobs=jobs, ray=ray) if backend is None else backend
     ray = backend.ray
+    controllers = list(controllers)
     variants = [parse_variant(c) for c in controllers]
     n = len(eps)
-    tasks = [(v, eps[i:i + batch], policy, rd_checkpoint, progress and backend.jobs == 1 and ray is None)
+    policies = policies or {}
+    tasks = [(v, eps[i:i + batch], policies.get(v[0], policy), rd_checkpoint,
+              progress and backend.jobs == 1 and ray is None)
              for v in variants for i in range(0, n, batch)]
     parts = backend.map(_run_batch, tasks)
     per_variant = len(range(0, n, batch))

@@ -2,13 +2,19 @@
 achieves the highest tracking reward but also demonstrates the stable and fastest convergence").
 
 For each learned variant, its training runs (one per seed, the same budget; ``curve.csv`` of ``resloco
-train``) give the tracking reward per environment step: the column ``tracking_reward``, the mean over
-the rollout of w_lin·exp(−‖v_xy − v*_xy‖²/σ_v) + w_ang·exp(−(ω_z − ω*_z)²/σ_ω) (per second, at most
-w_lin + w_ang = 1.5, 0 on the step that fails). Each seed's curve is smoothed over ``SMOOTH`` iterations
-and put on a common grid of environment steps (up to the shortest seed); the figure shows the mean over
-seeds and the range, and the deterministic validation success beside it. The table gives, per variant,
-the final value (the smoothed mean at the last step), the validation success at the end, and the steps
-to 90 % of the final value (the first grid step where the mean curve reaches it).
+train``) give, against environment steps:
+
+- the deterministic validation every 50 iterations (``val_success``, ``val_rms_vel_error``): the same
+  100 episodes for every variant and iteration, so the fair measure of what each has learned;
+- the tracking reward of the training rollouts, the column ``tracking_reward``: the mean over the rollout
+  of w_lin·exp(−‖v_xy − v*_xy‖²/σ_v) + w_ang·exp(−(ω_z − ω*_z)²/σ_ω) (per second, at most w_lin + w_ang =
+  1.5, 0 on the step that fails), smoothed over ``SMOOTH`` iterations. The curriculum widens the training
+  ranges from level 0.2 to 1 while the policy falls rarely, so this reward starts on easier tasks and
+  falls as they harden; the level's curve and the steps until it reached 1 sit beside it.
+
+Seeds are put on common step grids (up to the shortest seed); the figure shows the mean over seeds and
+the range. The table gives the final values and the steps to 90 % of each (the first grid step where the
+mean reaches it).
 
 Runs are found as ``ROOT/VARIANT/seedK`` (``resloco train --preset table3 --env.variant VARIANT --seed K
 --out ROOT/VARIANT/seedK``); ``--quick`` trains two variants for three tiny iterations, two seeds each,
@@ -71,29 +77,56 @@ def steps_to_fraction(steps: np.ndarray, y: np.ndarray, fraction: float = 0.9) -
     return float(steps[hit[0]])
 
 
+def _on_grid(series: list[tuple[np.ndarray, np.ndarray]], grid: np.ndarray) -> np.ndarray:
+    return np.array([np.interp(grid, x, y) for x, y in series])
+
+
 def variant_curves(runs: list[str], points: int = 200) -> dict:
-    """Mean and range over the seeds' smoothed tracking reward on a common step grid, the validation
-    success of each seed at its end, and the steps to 90 % of the mean's final value."""
-    curves, vals = [], []
+    """One variant's seeds on common step grids: the smoothed training tracking reward and the curriculum
+    level (mean and range), the steps at which each seed's level first reached 1, and the deterministic
+    validation (success and RMS velocity error, mean and range over the seeds at the validation steps
+    they share); the final values and the steps to 90 % of them."""
+    curves, levels, vs, ve, reach = [], [], [], [], []
     for run in runs:
         rows = read_curve(os.path.join(run, "curve.csv"))
         x, y = _column(rows, "tracking_reward")
         if len(x) == 0:
             raise ValueError(f"{run}/curve.csv has no tracking_reward column; train it with this version")
         curves.append((x, smooth(y)))
-        vx, vy = _column(rows, "val_success")
-        vals.append(float(vy[-1]) if len(vy) else None)
+        lx, ly = _column(rows, "level")
+        levels.append((lx, ly) if len(lx) else (x, np.ones_like(x)))
+        full = np.flatnonzero(levels[-1][1] >= 1.0)
+        reach.append(float(levels[-1][0][full[0]]) if len(full) else None)
+        vs.append(_column(rows, "val_success"))
+        ve.append(_column(rows, "val_rms_vel_error"))
     end = min(x[-1] for x, _ in curves)
     start = max(x[0] for x, _ in curves)
     grid = np.linspace(start, end, points) if end > start else np.array([end])
-    ys = np.array([np.interp(grid, x, y) for x, y in curves])
+    ys, ls = _on_grid(curves, grid), _on_grid(levels, grid)
     mean = ys.mean(axis=0)
-    finite = [v for v in vals if v is not None]
-    return {"steps": grid.tolist(), "mean": mean.tolist(), "low": ys.min(axis=0).tolist(),
-            "high": ys.max(axis=0).tolist(), "seeds": len(runs), "final": float(mean[-1]),
-            "final_low": float(ys[:, -1].min()), "final_high": float(ys[:, -1].max()),
-            "steps_to_90": steps_to_fraction(grid, mean), "val_success_end": vals,
-            "val_success_end_mean": float(np.mean(finite)) if finite else None, "runs": list(runs)}
+    out = {"steps": grid.tolist(), "mean": mean.tolist(), "low": ys.min(axis=0).tolist(),
+           "high": ys.max(axis=0).tolist(), "seeds": len(runs), "final": float(mean[-1]),
+           "final_low": float(ys[:, -1].min()), "final_high": float(ys[:, -1].max()),
+           "steps_to_90": steps_to_fraction(grid, mean), "level_mean": ls.mean(axis=0).tolist(),
+           "steps_to_level_1": reach, "runs": list(runs),
+           "val_success_end": [float(y[-1]) if len(y) else None for _, y in vs]}
+    finite = [v for v in out["val_success_end"] if v is not None]
+    out["val_success_end_mean"] = float(np.mean(finite)) if finite else None
+    out["validation"] = None
+    if all(len(x) for x, _ in vs):
+        last = min(x[-1] for x, _ in vs)
+        vgrid = vs[0][0][vs[0][0] <= last]
+        succ = _on_grid(vs, vgrid)
+        val = {"steps": vgrid.tolist(), "success_mean": succ.mean(axis=0).tolist(),
+               "success_low": succ.min(axis=0).tolist(), "success_high": succ.max(axis=0).tolist(),
+               "success_end_low": float(succ[:, -1].min()), "success_end_high": float(succ[:, -1].max()),
+               "steps_to_90": steps_to_fraction(vgrid, succ.mean(axis=0))}
+        if all(len(x) for x, _ in ve):
+            err = _on_grid(ve, vgrid)
+            val.update(rms_mean=err.mean(axis=0).tolist(), rms_low=err.min(axis=0).tolist(),
+                       rms_high=err.max(axis=0).tolist())
+        out["validation"] = val
+    return out
 
 
 def learning_experiment(out: str = "runs/learning", root: str = "checkpoints/learning", variants=None,
@@ -135,15 +168,31 @@ def _fmt_steps(s: float | None) -> str:
 
 
 def _learning_md(res: dict, root: str) -> str:
-    lines = [f"Learning efficiency (Fig. 7) from the training runs under `{root}`: tracking reward per second "
-             f"of simulated time (at most 1.5), smoothed over {SMOOTH} iterations, mean over seeds and its range "
-             "at the last step common to every seed.", "",
-             "| variant | seeds | steps | final tracking reward (range) | steps to 90 % of it | "
-             "validation success at the end |", "| --- | --- | --- | --- | --- | --- |"]
+    lines = [f"Learning efficiency (Fig. 7) from the training runs under `{root}`, mean over seeds and the "
+             "range at the last step every seed reached.", "",
+             "- **Validation** (the fair comparison): the deterministic policy on the same 100 episodes (seed "
+             "2000, Table I) every 50 iterations; success, and RMS velocity error over all episodes.",
+             f"- **Tracking reward** (as the paper plots it): per second of simulated time, at most 1.5, 0 on the "
+             f"step that fails, smoothed over {SMOOTH} iterations. It is measured on the training episodes, whose "
+             "ranges the curriculum widens from level 0.2 to 1, so its early points are on easier tasks, and a "
+             "variant that falls more stays on easier ones: read it with the steps to level 1.", "",
+             "| variant | seeds | steps | validation success at the end (range) | steps to 90 % of it | "
+             "validation RMS error at the end | tracking reward at the end (range) | steps to 90 % of it | "
+             "steps to curriculum level 1 |", "| --- " * 9 + "|"]
     for v, r in res.items():
-        val = "-" if r["val_success_end_mean"] is None else f"{100 * r['val_success_end_mean']:.0f} %"
-        lines.append(f"| {v} | {r['seeds']} | {_fmt_steps(r['steps'][-1])} | {r['final']:.3f} "
-                     f"({r['final_low']:.3f}-{r['final_high']:.3f}) | {_fmt_steps(r['steps_to_90'])} | {val} |")
+        val = r.get("validation")
+        if val:
+            vcell = (f"{100 * val['success_mean'][-1]:.0f} % ({100 * val['success_end_low']:.0f}-"
+                     f"{100 * val['success_end_high']:.0f} %)")
+            v90 = _fmt_steps(val["steps_to_90"])
+            rms = f"{val['rms_mean'][-1]:.3f}" if "rms_mean" in val else "-"
+        else:
+            vcell, v90, rms = "-", "-", "-"
+        reach = r["steps_to_level_1"]
+        lvl = ", ".join(_fmt_steps(s) if s is not None else "never" for s in reach)
+        lines.append(f"| {v} | {r['seeds']} | {_fmt_steps(r['steps'][-1])} | {vcell} | {v90} | {rms} | "
+                     f"{r['final']:.3f} ({r['final_low']:.3f}-{r['final_high']:.3f}) | "
+                     f"{_fmt_steps(r['steps_to_90'])} | {lvl} |")
     return "\n".join(lines) + "\n"
 
 
@@ -153,13 +202,29 @@ def _plot(res: dict, path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 3.6))
+    fig, axs = plt.subplots(2, 2, figsize=(11, 6.6), sharex=True)
+    (a_val, a_err), (a_rew, a_lvl) = axs
     for v, r in res.items():
         x = np.array(r["steps"]) / 1e6
-        (line,) = ax.plot(x, r["mean"], label=f"{v} ({r['seeds']} seeds)")
-        ax.fill_between(x, r["low"], r["high"], color=line.get_color(), alpha=0.2, lw=0)
-    ax.set(xlabel="environment steps (millions)", ylabel="tracking reward (per s)")
-    ax.legend(fontsize=8)
+        (line,) = a_rew.plot(x, r["mean"], label=f"{v} ({r['seeds']} seeds)")
+        c = line.get_color()
+        a_rew.fill_between(x, r["low"], r["high"], color=c, alpha=0.2, lw=0)
+        a_lvl.plot(x, r["level_mean"], color=c)
+        val = r.get("validation")
+        if val:
+            vx = np.array(val["steps"]) / 1e6
+            a_val.plot(vx, 100 * np.array(val["success_mean"]), "o-", ms=3, color=c, label=v)
+            a_val.fill_between(vx, 100 * np.array(val["success_low"]), 100 * np.array(val["success_high"]),
+                               color=c, alpha=0.2, lw=0)
+            if "rms_mean" in val:
+                a_err.plot(vx, val["rms_mean"], "o-", ms=3, color=c)
+                a_err.fill_between(vx, val["rms_low"], val["rms_high"], color=c, alpha=0.2, lw=0)
+    a_val.set(ylabel="validation success (%)", title="deterministic validation (fixed episodes)")
+    a_err.set(ylabel="validation RMS velocity error (m/s)", title="deterministic validation (fixed episodes)")
+    a_rew.set(xlabel="environment steps (millions)", ylabel="tracking reward (per s)",
+              title="training episodes (curriculum)")
+    a_lvl.set(xlabel="environment steps (millions)", ylabel="curriculum level", title="training curriculum")
+    a_rew.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
