@@ -3,11 +3,12 @@
 # and seeds: checkpoints/learning/VARIANT/seedK (one `resloco train --out` each). Resumable: a run with a
 # checkpoint continues from it (--resume), so the script can be stopped and started again at will.
 #   ITERATIONS=500 SEEDS="0 1" VARIANTS="res-all phase" benchmarks/train_learning.sh
+# (baseline-RL, the end-to-end baseline, is the last of the default variants: Table III and Fig. 7 run it too.)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ITERATIONS=${ITERATIONS:-500}  # 500 x 20,000 = 10 M environment steps per run
 SEEDS=${SEEDS:-"0 1"}
-VARIANTS=${VARIANTS:-"res-all fpos-phase phase fpos-phase-dynRL jpos-dynRL"}
+VARIANTS=${VARIANTS:-"res-all fpos-phase phase fpos-phase-dynRL jpos-dynRL baseline-RL"}
 ROOT=${ROOT:-checkpoints/learning}
 for v in $VARIANTS; do
   for s in $SEEDS; do

@@ -151,6 +151,65 @@ def test_ctrl_c_is_one_line_with_the_resume_hint_for_training(command, capsys, m
                                 + (" (continue from the last checkpoint with --resume)" if command == "train" else "")]
 
 
+def test_sigterm_ends_a_command_in_one_line_and_restores_the_handler(capsys, monkeypatch, tmp_path):
+    import os
+    import signal
+
+    from resloco import cli
+
+    def killed(a):
+        os.kill(os.getpid(), signal.SIGTERM)
+        raise AssertionError("SIGTERM did not stop the command")
+
+    before = signal.getsignal(signal.SIGTERM)
+    monkeypatch.setitem(cli.COMMANDS, "train", killed)
+    code = main(["train", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert code == 143
+    assert err.splitlines() == ["resloco train: terminated (continue from the last checkpoint with --resume)"]
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+@pytest.mark.parametrize("error", [EOFError, BrokenPipeError, KeyboardInterrupt])
+def test_a_worker_ends_quietly_when_the_main_process_is_gone(error, monkeypatch):
+    from resloco.learn import workers
+
+    class Server:
+        def __init__(self, cfg):
+            pass
+
+        def first_obs(self):
+            return 0
+
+        def step(self, actions):
+            return "stepped"
+
+    class Conn:
+        """The main process's end: one step command, then gone (or Ctrl-C)."""
+
+        def __init__(self):
+            self.inbox, self.sent = [("step", None)], []
+
+        def send(self, x):
+            if x == "stepped" and error is BrokenPipeError:
+                raise error
+            self.sent.append(x)
+
+        def recv(self):
+            if self.inbox:
+                return self.inbox.pop()
+            raise error
+
+    monkeypatch.setattr(workers, "EnvServer", Server)
+    conn = Conn()
+    assert workers._worker(conn, None) is None
+    assert conn.sent[0] == 0 and conn.sent[1:] == ([] if error is BrokenPipeError else ["stepped"])
+    # any other error is not swallowed
+    monkeypatch.setattr(Server, "first_obs", lambda self: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        workers._worker(Conn(), None)
+
+
 class _Payload:
     """Pickles to a call that would create a marker file when unpickled."""
 

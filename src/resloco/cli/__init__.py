@@ -7,7 +7,9 @@ import contextlib
 import io
 import os
 import re
+import signal
 import sys
+import threading
 
 from resloco.cli import args as cli_args
 from resloco.cli.commands import COMMANDS
@@ -142,7 +144,27 @@ def _check_out(out) -> None:
         os.remove(probe)
 
 
+class Terminated(Exception):
+    """SIGTERM (``kill``, a scheduler's stop) while a command runs."""
+
+
+def _terminated(signum, frame):
+    raise Terminated
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; SIGTERM ends it as Ctrl-C does (one line; exit code 143), with the handler that
+    was there before put back afterwards."""
+    if threading.current_thread() is not threading.main_thread():
+        return _main(argv)
+    previous = signal.signal(signal.SIGTERM, _terminated)
+    try:
+        return _main(argv)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv: list[str] | None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     name = argv[0] if argv else ""
     try:
@@ -159,10 +181,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except BrokenPipeError:  # the output went to a pager or `head` that closed early
         return 0
-    except KeyboardInterrupt:  # Ctrl-C: one line, not a traceback; files are written atomically
+    except (KeyboardInterrupt, Terminated) as e:  # Ctrl-C, kill: one line; files are written atomically
         hint = " (continue from the last checkpoint with --resume)" if name == "train" else ""
-        print(f"resloco {name}: interrupted{hint}", file=sys.stderr)
-        return 130
+        what = "terminated" if isinstance(e, Terminated) else "interrupted"
+        print(f"resloco {name}: {what}{hint}", file=sys.stderr)
+        return 143 if isinstance(e, Terminated) else 130
     except OSError as e:  # an output that cannot be written, an input that cannot be read
         where = f": {e.filename}" if e.filename else ""
         print(f"resloco {name}: error: {e.strerror or e}{where}", file=sys.stderr)

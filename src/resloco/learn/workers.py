@@ -76,7 +76,15 @@ class EnvServer:
 
 
 def _worker(conn, cfg: EnvConfig) -> None:
-    """A worker process: answers (command, argument) messages with :class:`EnvServer`'s methods."""
+    """A worker process: answers (command, argument) messages with :class:`EnvServer`'s methods. It ends
+    quietly when the main process has gone (its pipe closed) or on Ctrl-C, which the main one reports."""
+    try:
+        _serve(conn, cfg)
+    except (EOFError, BrokenPipeError, KeyboardInterrupt):
+        pass
+
+
+def _serve(conn, cfg: EnvConfig) -> None:
     server = EnvServer(cfg)
     conn.send(server.first_obs())
     while True:
