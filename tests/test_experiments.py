@@ -199,11 +199,11 @@ def test_ablation_takes_each_learned_row_from_its_table3_run(tmp_path, monkeypat
     for name in ("phase", "res-all"):
         d = tmp_path / name / "seed1"
         d.mkdir(parents=True)
-        (d / "best.pt").write_bytes(b"")
-    (tmp_path / "fpos-phase" / "seed0").mkdir(parents=True)  # a run without best.pt is not used
+        (d / "checkpoint.pt").write_bytes(b"")
+    (tmp_path / "fpos-phase" / "seed0").mkdir(parents=True)  # a run without a checkpoint is not used
     pol = ablation.table3_policies(str(tmp_path), seed=1)
-    assert pol == {"phase": str(tmp_path / "phase" / "seed1" / "best.pt"),
-                   "res-all": str(tmp_path / "res-all" / "seed1" / "best.pt")}
+    assert pol == {"phase": str(tmp_path / "phase" / "seed1" / "checkpoint.pt"),
+                   "res-all": str(tmp_path / "res-all" / "seed1" / "checkpoint.pt")}
     assert ablation.table3_policies(str(tmp_path), seed=0) == {} and ablation.table3_policies(None) == {}
     monkeypatch.setattr(ablation, "available_controllers", lambda: ablation.CONTROLLERS)  # nothing shipped
     rows = ablation.table3_controllers(pol)

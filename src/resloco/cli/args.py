@@ -141,7 +141,7 @@ class Experiment:
     phase (a check that the protocol runs)."""
     runs: str = "checkpoints/learning"
     """learning, ablation: the folder of the Table III-preset training runs, RUNS/VARIANT/seedK (one
-    ``resloco train --out`` each); ablation runs each learned controller's RUNS/NAME/seedK/best.pt where
+    ``resloco train --out`` each); ablation runs each learned controller's RUNS/NAME/seedK/checkpoint.pt where
     it exists, else its shipped checkpoint ("" for the shipped ones only)."""
     run_seed: int = 0
     """ablation: the K of RUNS/NAME/seedK."""

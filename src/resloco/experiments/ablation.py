@@ -113,13 +113,16 @@ def terrain_stats(height: float = ABLATION_TERRAIN_HEIGHT, seeds=range(5)) -> di
 
 
 def table3_policies(runs: str | None = TABLE_III_RUNS, seed: int = 0) -> dict[str, str]:
-    """The policy of each learned controller trained on Table III's preset, ``RUNS/NAME/seedK/best.pt``
-    (the run's best deterministic validation), for the names that have one."""
+    """The policy of each learned controller trained on Table III's preset, ``RUNS/NAME/seedK/checkpoint.pt``
+    (the run's last iteration: the same budget for every variant), for the names that have one. Not
+    ``best.pt``: the validation saturates near 95 % within 2 M steps, so its first best is an early
+    policy (res-all seed 0: iteration 99, 63 / 56 / 44 % on Table III against 89 / 86 / 74 % at its last,
+    499)."""
     if not runs:
         return {}
     out = {}
     for name in ("res-all",) + LEARNED_BASELINES:
-        path = os.path.join(runs, name, f"seed{seed}", "best.pt")
+        path = os.path.join(runs, name, f"seed{seed}", "checkpoint.pt")
         if os.path.exists(path):
             out[name] = path
     return out
@@ -148,8 +151,9 @@ def ablation_experiment(out: str = "runs/ablation", controllers=None, episodes: 
     """Table III: every controller at every payload cell (by default every one that runs here, in the
     paper's row order); cells "RMS over successful episodes (success; strict)", the paper's beside, and
     paired comparisons against res-all where it is among them. Each learned controller runs its policy
-    trained on Table III's preset, ``runs/NAME/seed{run_seed}/best.pt``, where that run exists, else its
-    shipped checkpoint (``policy``, if given, replaces res-all's); the report names each row's policy."""
+    trained on Table III's preset, ``runs/NAME/seed{run_seed}/checkpoint.pt``, where that run exists, else
+    its shipped checkpoint (``policy``, if given, replaces res-all's); the report names each row's policy
+    and its training iteration."""
     policies = table3_policies(runs, run_seed)
     if policy:
         policies["res-all"] = policy
@@ -186,6 +190,17 @@ def _policy_of(name: str, policies: dict[str, str]) -> str | None:
     return os.path.relpath(path, root) if os.path.isabs(path) and path.startswith(root) else path
 
 
+def _iteration_note(path: str) -> str:
+    """" (iteration N)" of a policy checkpoint, "" where it cannot be read."""
+    try:
+        import torch
+
+        it = torch.load(path, map_location="cpu", weights_only=False).get("iter")
+    except Exception:  # a missing or foreign file: the path alone names it
+        return ""
+    return "" if it is None else f" (iteration {it})"
+
+
 def _ablation_md(result: dict, controllers, episodes: int, ts: dict, used: dict | None = None) -> str:
     cells = list(result)
     lines = [f"Table III protocol: rough terrain h_env {ABLATION_TERRAIN_HEIGHT:g} m, command v_x 1.0 m/s, "
@@ -213,7 +228,7 @@ def _ablation_md(result: dict, controllers, episodes: int, ts: dict, used: dict 
             lines.append(f"| {c} | " + " | ".join(cells_md) + " |")
     learned = [(c, p) for c, p in (used or {}).items() if p]
     if learned:
-        lines += ["", "Policies: " + "; ".join(f"{c} `{p}`" for c, p in learned) + "."]
+        lines += ["", "Policies: " + "; ".join(f"{c} `{p}`" + _iteration_note(p) for c, p in learned) + "."]
     lines += ["", f"Terrain at h_env {ts['h_env']:g} m: vertex spacing {ts['spacing']:.3f} m, slope median "
               f"{ts['slope_median_deg']:.1f}°, 95th percentile {ts['slope_p95_deg']:.1f}°, "
               f"max {ts['slope_max_deg']:.1f}°; "
