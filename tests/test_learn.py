@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from resloco.learn.config import E2E_UP_TRACKING
 from resloco.learn.env import NUM_ACTIONS, NUM_OBS, NUM_PRIVILEGED, EnvConfig, ResidualFootstepEnv
 from resloco.learn.train import CurriculumConfig, PPOConfig, TrainConfig, train
 from resloco.sim.randomize import RandomizationRanges
@@ -163,6 +164,16 @@ def test_curriculum_scales_the_ranges_and_moves_with_the_fall_hazard():
     assert c.next_level(0.2, 0.1) == 0.25 and c.next_level(0.2, 2.0) == 0.15 and c.next_level(0.2, 0.5) == 0.2
     assert c.next_level(1.0, 0.0) == 1.0 and c.next_level(0.0, 5.0) == 0.0
     assert CurriculumConfig(enabled=False).next_level(0.3, 5.0) == 1.0
+    # the tracking floor: baseline-RL's level rises only while it tracks, the residual variants' on falls alone
+    assert c.tracking_floor("res-all") == 0.0 and c.tracking_floor("jpos-dynRL") == 0.0
+    assert c.tracking_floor("baseline-RL") == E2E_UP_TRACKING
+    assert CurriculumConfig(up_tracking=0.9).tracking_floor("res-all") == 0.9
+    floor = c.tracking_floor("baseline-RL")
+    assert c.next_level(0.4, 0.0, 0.8, floor) == 0.4 and c.next_level(0.4, 0.0, 1.1, floor) == 0.45
+    assert c.next_level(0.4, 2.0, 1.4, floor) == 0.35  # falls still lower it
+    assert c.next_level(0.4, 0.0, float("nan"), 0.0) == 0.45  # no tracking logged: no condition
+    with pytest.raises(ValueError, match="up_tracking"):
+        CurriculumConfig(up_tracking=2.0)
     # episodes drawn at level 0 have no command and no tilt
     env = ResidualFootstepEnv(EnvConfig(num_envs=2, seed=0, ranges=FLAT, level=0.0))
     assert np.all(env.cmd == 0.0) and all(np.all(p.init_rpy == 0.0) for p in env._params)

@@ -244,17 +244,29 @@ class PPOConfig:
         }
 
 
+E2E_UP_TRACKING = 1.05
+"""baseline-RL's curriculum rises only while its tracking reward is at least this (70 % of the 1.5
+maximum), i.e. once it walks: standing earns it only at the smallest commands (about level 0.4)."""
+
+
 @dataclass(frozen=True)
 class CurriculumConfig:
     """Automatic curriculum over the Table I ranges (``RandomizationRanges.scaled``). After every PPO
     iteration the fall hazard, falls per episode length of walking (falls / env steps × episode length),
-    moves the level: up by ``step`` below ``up_below``, down by ``step`` above ``down_above``."""
+    moves the level: up by ``step`` below ``up_below`` (and while the rollout's tracking reward is at
+    least :meth:`tracking_floor`), down by ``step`` above ``down_above``."""
 
     enabled: bool = True
     start: float = 0.2
     step: float = 0.05
     up_below: float = 0.3
     down_above: float = 1.0
+    up_tracking: float | None = None
+    """The rollout's tracking reward (per second, at most w_lin + w_ang = 1.5) the level needs to go up.
+    None: 0 (no condition) for the residual variants, whose MPC walks from the first step, and
+    ``E2E_UP_TRACKING`` for baseline-RL, whose policy starts by standing: a standing robot does not fall,
+    so on falls alone the curriculum reaches level 1 before it has learned to walk (the tracking reward
+    of standing falls from 1.30 at level 0.2 to 0.50 at 0.75)."""
 
     def __post_init__(self):
         if not 0.0 <= self.start <= 1.0:
@@ -263,11 +275,22 @@ class CurriculumConfig:
             raise ValueError(f"curriculum step={self.step!r}, up_below={self.up_below!r}, "
                              f"down_above={self.down_above!r} are invalid; allowed: 0 < step <= 1, "
                              "0 <= up_below < down_above")
+        if self.up_tracking is not None and not 0.0 <= self.up_tracking <= 1.5:
+            raise ValueError(f"curriculum up_tracking={self.up_tracking!r} is invalid; allowed: 0 <= up_tracking "
+                             "<= 1.5 (the tracking reward's maximum)")
 
-    def next_level(self, level: float, hazard: float) -> float:
+    def tracking_floor(self, variant: str) -> float:
+        """The tracking reward the level needs to rise, for this variant (see ``up_tracking``)."""
+        if self.up_tracking is not None:
+            return self.up_tracking
+        return E2E_UP_TRACKING if variant == "baseline-RL" else 0.0
+
+    def next_level(self, level: float, hazard: float, tracking: float = float("nan"), floor: float = 0.0) -> float:
+        """The level after an iteration with this fall hazard and tracking reward (``floor``: the
+        tracking reward it needs to go up)."""
         if not self.enabled:
             return 1.0
-        if hazard < self.up_below:
+        if hazard < self.up_below and (floor <= 0.0 or tracking >= floor):
             level += self.step
         elif hazard > self.down_above:
             level -= self.step

@@ -133,7 +133,9 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
     if resume:
         prev = read_curve(os.path.join(out, "curve.csv"))
         if prev and "level" in prev[-1]:  # the level the last saved iteration moved to
-            level = cfg.curriculum.next_level(float(prev[-1]["level"]), float(prev[-1]["fall_hazard"]))
+            level = cfg.curriculum.next_level(float(prev[-1]["level"]), float(prev[-1]["fall_hazard"]),
+                                              float(prev[-1].get("tracking_reward") or "nan"),
+                                              cfg.curriculum.tracking_floor(cfg.env.variant))
     from dataclasses import replace as _replace
 
     cfg_run = _replace(cfg, env=_replace(cfg.env, level=level))
@@ -239,7 +241,8 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
                 if bar is not None:
                     bar.write(f"iteration {it}: validation success {100 * val['success_rate']:.1f} % "
                               f"(best {100 * val_best:.1f} %)")
-            new_level = cfg.curriculum.next_level(level, hazard)
+            new_level = cfg.curriculum.next_level(level, hazard, float(rows[-1]["tracking_reward"]),
+                                                  cfg.curriculum.tracking_floor(cfg.env.variant))
             if new_level != level:
                 level = new_level
                 env.set_level(level)
