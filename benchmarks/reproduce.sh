@@ -13,7 +13,9 @@ resloco experiment robustness --controllers $ROB --payload 3 --push-sweep "" --o
 resloco experiment rd-compare --estimator ground-truth --out results/rd_compare_gt
 resloco experiment rd-compare --estimator kf --out results/rd_compare
 resloco experiment rd-compare --against window --estimator ground-truth --out results/rd_compare_window
-resloco experiment ablation --controllers vanilla-mpc,res-dyn,resdyn-window,res-const,res-all --out results/ablation
+# Table III with the shipped π_RF (trained on Table I) as res-all; --runs '' keeps the Table III-preset
+# runs of checkpoints/learning out until all of them are trained (then: every row, from those runs)
+resloco experiment ablation --controllers vanilla-mpc,res-dyn,resdyn-window,res-const,res-all --runs '' --out results/ablation
 resloco experiment weights --controllers vanilla-mpc,res-all --out results/weights
 resloco experiment ood --out results/ood
 # Fig. 7 from the learned variants' training runs, once they exist (checkpoints/README.md)
