@@ -194,6 +194,7 @@ def test_payload_cells_read_m_p_as_the_trunk_total_mass():
 
 
 def test_ablation_takes_each_learned_row_from_its_table3_run(tmp_path, monkeypatch):
+    from resloco.controllers import CONTROLLERS
     from resloco.experiments import ablation, evaluate
 
     for name in ("phase", "res-all"):
@@ -205,7 +206,7 @@ def test_ablation_takes_each_learned_row_from_its_table3_run(tmp_path, monkeypat
     assert pol == {"phase": str(tmp_path / "phase" / "seed1" / "checkpoint.pt"),
                    "res-all": str(tmp_path / "res-all" / "seed1" / "checkpoint.pt")}
     assert ablation.table3_policies(str(tmp_path), seed=0) == {} and ablation.table3_policies(None) == {}
-    monkeypatch.setattr(ablation, "available_controllers", lambda: ablation.CONTROLLERS)  # nothing shipped
+    monkeypatch.setattr(ablation, "available_controllers", lambda: CONTROLLERS)  # nothing shipped
     rows = ablation.table3_controllers(pol)
     # the paper's row order, the model-based rows always, phase because it has a run, fpos-phase not
     assert rows == ["res-all", "phase", "vanilla-mpc", "resdyn-window", "res-dyn", "res-const"]

@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from resloco.controllers import CONTROLLERS, DEFAULT_POLICY, LEARNED_BASELINES, available_controllers
+from resloco.controllers import DEFAULT_POLICY, LEARNED_BASELINES, available_controllers, default_policy
 from resloco.experiments.episode import EpisodeConfig
-from resloco.experiments.evaluate import EVAL_CMD_RAMP, paired_against, run_variants, variant_stats
+from resloco.experiments.evaluate import EVAL_CMD_RAMP, paired_against, parse_variant, run_variants, variant_stats
 from resloco.files import write_json, write_report
 from resloco.robots import go1
 from resloco.sim.randomize import RandomizationRanges, sample_batch
@@ -131,7 +131,7 @@ def table3_policies(runs: str | None = TABLE_III_RUNS, seed: int = 0) -> dict[st
 def table3_controllers(policies: dict[str, str]) -> list[str]:
     """Every controller that runs here, in Table III's row order: the model-based ones, and each learned
     one with a Table III-preset run (``policies``) or a shipped checkpoint."""
-    have = set(CONTROLLERS) | set(available_controllers()) | set(policies)
+    have = set(available_controllers()) | set(policies)
     if "res-all" not in policies and not os.path.exists(DEFAULT_POLICY):
         have.discard("res-all")
     return [c for c in TABLE_III_ROWS if c in have]
@@ -172,7 +172,7 @@ def ablation_experiment(out: str = "runs/ablation", controllers=None, episodes: 
         result[f"{k:g}"] = {"payload_kg": payload_for(k, trunk), "stats": stats,
                             "paired_vs_res_all": paired_against(stats, base) if base else {}}
     ts = terrain_stats()
-    used = {c: _policy_of(c.split(":")[0], policies) for c in controllers}
+    used = {c: _policy_of(parse_variant(c)[0], policies) for c in controllers}
     write_json(os.path.join(out, "ablation.json"), {"cells": result, "terrain": ts, "episodes": episodes,
                                                     "seed": ABLATION_SEED, "policies": used})
     write_report(os.path.join(out, "table3.md"), _ablation_md(result, controllers, episodes, ts, used), verbose)
@@ -181,8 +181,6 @@ def ablation_experiment(out: str = "runs/ablation", controllers=None, episodes: 
 
 def _policy_of(name: str, policies: dict[str, str]) -> str | None:
     """The checkpoint a controller ran (None for the model-based ones)."""
-    from resloco.controllers import default_policy
-
     if name not in policies and name != "res-all" and name not in LEARNED_BASELINES:
         return None
     path = policies.get(name) or default_policy(name)
