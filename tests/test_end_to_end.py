@@ -28,16 +28,18 @@ def test_actions_set_clipped_joint_targets_and_the_pd_tracks_them():
     assert loop.fused is not None and loop.fused.pd and unsupported(ctl) is None  # its PD ticks compiled
     st = loop.reset()
     a = np.zeros((2, 12))
-    a[1] = np.linspace(-2.0, 2.0, 12)
+    a[1] = np.linspace(-6.0, 6.0, 12)
     apply_action(ctl, a, VARIANTS["baseline-RL"].actions)
-    want = go1.HOME_JOINTS + 0.25 * np.clip(a, -1, 1)
+    want = go1.HOME_JOINTS + 0.25 * np.clip(a, -4, 4)  # within ±1 rad of the standing pose
     np.testing.assert_allclose(ctl.q_target, want)
-    np.testing.assert_allclose(ctl.action, np.clip(a, -1, 1))
+    np.testing.assert_allclose(ctl.action, np.clip(a, -4, 4))
     tau = ctl.step(st, np.zeros((2, 3)))
     np.testing.assert_allclose(tau, np.clip(20.0 * (want - st.q) - 0.5 * st.qd, -go1.TORQUE_LIMITS,
                                             go1.TORQUE_LIMITS))
     with pytest.raises(ValueError, match="kp"):
         EndToEndConfig(kp=-1.0)
+    with pytest.raises(ValueError, match="action_clip"):
+        EndToEndConfig(action_clip=0.0)
 
 
 def test_zero_action_stands_on_flat_ground():

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from resloco.control.end_to_end import EndToEndConfig
 from resloco.control.state import RobotState
 from resloco.controllers import check_controller, make_controller
 from resloco.learn.env import EnvConfig, ResidualFootstepEnv
@@ -87,7 +88,8 @@ def test_joint_position_residuals_reach_the_leg_torques():
 
 @pytest.mark.parametrize("variant", ["phase", "fpos-phase-dynRL", "jpos-dynRL", "baseline-RL"])
 def test_smoke_training_of_each_variant_resumes_and_runs_as_its_controller(tmp_path, variant):
-    cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=1, ranges=FLAT, variant=variant),
+    e2e = EndToEndConfig(kp=25.0, action_clip=3.0)  # baseline-RL's joint interface travels with its policy
+    cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=1, ranges=FLAT, variant=variant, e2e=e2e),
                       ppo=PPOConfig(num_steps_per_env=6, critic_warmup=0), iterations=1, workers=1,
                       save_every=1, val_every=0)
     out = str(tmp_path / "run")
@@ -100,5 +102,7 @@ def test_smoke_training_of_each_variant_resumes_and_runs_as_its_controller(tmp_p
     res = run_episodes([EpisodeConfig(cmd=(0.3, 0.0, 0.0), duration=1.0)], controller=variant,
                        policy=os.path.join(out, "checkpoint.pt"))
     assert np.isfinite(res[0]["trace"]["qpos"]).all()
+    if variant == "baseline-RL":
+        assert make_controller(variant, 1, policy=os.path.join(out, "checkpoint.pt")).e2e == e2e
     with pytest.raises(ValueError, match="needs a policy"):
         make_controller(variant, 1, policy=str(tmp_path / "missing.pt"))

@@ -91,9 +91,11 @@ def make_controller(name: str, num_envs: int, cfg: ControllerConfig = Controller
         from resloco.control.end_to_end import EndToEndController
         from resloco.learn.estimator import EndToEndPolicy
 
-        e2e = EndToEndController(num_envs, cfg)
+        pol = EndToEndPolicy(path, num_envs)
+        e2e = EndToEndController(num_envs, cfg, pol.e2e)  # the joint interface it was trained with
+        pol.ctl = e2e
         e2e.action_space = VARIANTS[name].actions
-        e2e.footstep_policy = EndToEndPolicy(path, num_envs, e2e)
+        e2e.footstep_policy = pol
         return e2e
     ctl = Controller(num_envs, cfg)
     ctl.footstep_policy = None

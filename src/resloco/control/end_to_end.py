@@ -2,11 +2,11 @@
 
 The paper's end-to-end baseline (after Ji et al. 2022, "concurrent" training of a policy and a state
 estimator) has no model: a policy at the control period (100 Hz, the rate π_RF runs at) sets joint
-targets q* = q₀ + ``action_scale``·a around the standing pose q₀ (``go1.HOME_JOINTS``), and every 1 kHz
-tick applies τ = k_p (q* − q) − k_d q̇, clipped to the motor limits. The policy's observation
-(:class:`EndToEndObservation`) is proprioception only: command, gravity in the trunk frame, gyro, the
-joint history of π_RF's observation, and the previous action; the body velocity and the foot contacts,
-which a robot cannot measure, come from the estimator network inside the policy
+targets q* = q₀ + ``action_scale``·a around the standing pose q₀ (``go1.HOME_JOINTS``), a bounded by
+``action_clip``, and every 1 kHz tick applies τ = k_p (q* − q) − k_d q̇, clipped to the motor limits.
+The policy's observation (:class:`EndToEndObservation`) is proprioception only: command, gravity in the
+trunk frame, gyro, the joint history of π_RF's observation, and the previous action; the body velocity
+and the foot contacts, which a robot cannot measure, come from the estimator network inside the policy
 (:mod:`resloco.learn.estimator`).
 
 :class:`EndToEndController` has the attributes the episode runner, the training env and the closed loop
@@ -29,7 +29,7 @@ from resloco.residual.footstep import ObservationBuilder
 from resloco.robots import go1
 
 NUM_E2E_ACTIONS = 12
-"""Joint-position targets, one per joint, in [−1, 1] before ``action_scale``."""
+"""Joint-position targets, one per joint, in [−``action_clip``, ``action_clip``] before ``action_scale``."""
 NUM_E2E_OBS = 93
 """The end-to-end policy's observation (:class:`EndToEndObservation`)."""
 
@@ -44,10 +44,16 @@ class EndToEndConfig:
     """Joint damping (N m s/rad)."""
     action_scale: float = 0.25
     """Joint-target offset from the standing pose per unit action (rad)."""
+    action_clip: float = 4.0
+    """Bound on each action before ``action_scale``: targets within ±1 rad of the standing pose at the
+    defaults. Under the trunk's weight alone the PD at k_p 20 holds the joints up to 0.45 rad below q₀
+    (trunk 0.21 m high instead of 0.29 m), so actions bounded to ±1 (±0.25 rad) cannot even hold the
+    standing height, let alone carry a payload; legged_gym does not bound them."""
 
     def __post_init__(self):
         for name, v, lo, hi in (("kp", self.kp, 0.0, 200.0), ("kd", self.kd, 0.0, 20.0),
-                                ("action_scale", self.action_scale, 0.0, 1.0)):
+                                ("action_scale", self.action_scale, 0.0, 1.0),
+                                ("action_clip", self.action_clip, 0.0, 20.0)):
             if not lo < v <= hi:
                 raise ValueError(f"end-to-end {name}={v!r} out of range; allowed: {lo:g} < {name} <= {hi:g}")
 
@@ -108,9 +114,10 @@ class EndToEndController:
         self.map_offset = None
 
     def set_joint_targets(self, a: np.ndarray) -> None:
-        """The policy's action (N, 12), clipped to [−1, 1]: targets q₀ + ``action_scale``·a from the next
-        tick on."""
-        a = np.clip(np.asarray(a, dtype=float), -1.0, 1.0)
+        """The policy's action (N, 12), clipped to ±``action_clip``: targets q₀ + ``action_scale``·a from
+        the next tick on."""
+        b = self.e2e.action_clip
+        a = np.clip(np.asarray(a, dtype=float), -b, b)
         self.action = a.copy()
         self.q_target = go1.HOME_JOINTS + self.e2e.action_scale * a
 

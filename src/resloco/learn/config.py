@@ -189,9 +189,9 @@ class PPOConfig:
     """Initial mean of the four phase actions (in [−1, 1] before scaling; 0.5 runs the gait 1.3x as fast).
     A fresh run's output layer starts near zero (``last_layer_scale``), so this is where it starts; 0 is
     the zero residual, i.e. res-dyn."""
-    target_init_std: float = 0.5
-    """Initial action noise of baseline-RL's joint-target actions (0.5 is 0.125 rad at the default
-    ``EndToEndConfig.action_scale``)."""
+    target_init_std: float = 1.0
+    """Initial action noise of baseline-RL's joint-target actions (1.0 is 0.25 rad at the default
+    ``EndToEndConfig.action_scale``, legged_gym's)."""
     estimator_learning_rate: float = 1e-3
     """Learning rate (Adam) of baseline-RL's state estimator, regressed after every PPO update for as many
     epochs and mini-batches as PPO uses."""

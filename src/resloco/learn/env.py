@@ -231,7 +231,8 @@ class ResidualFootstepEnv(VecEnv):
 
     def step(self, actions: torch.Tensor):
         N = self.num_envs
-        a = np.clip(actions.detach().cpu().numpy().astype(float), -1.0, 1.0)
+        bound = self.cfg.e2e.action_clip if self.e2e else 1.0
+        a = np.clip(actions.detach().cpu().numpy().astype(float), -bound, bound)
         self._action_rate = ((a - self._action_prev) ** 2).sum(axis=1)
         self._action_prev = a
         apply_action(self.ctl, a, self.space, self.cfg.dp_scale, self.cfg.dphi_scale)

@@ -84,15 +84,19 @@ class EndToEndPolicy:
     mean action). Each call also writes the estimator's contact belief into ``ctl.gait.stance`` and its
     velocity into ``velocity_estimate`` (N, 3), so traces show what the policy believed."""
 
-    def __init__(self, checkpoint: str, num_envs: int, ctl, hidden_dims=(256, 128)):
+    def __init__(self, checkpoint: str, num_envs: int, ctl=None, hidden_dims=(256, 128)):
         from tensordict import TensorDict
 
         from resloco.checkpoints import load_checkpoint
-        from resloco.control.end_to_end import NUM_E2E_ACTIONS, NUM_E2E_OBS, EndToEndObservation
+        from resloco.control.end_to_end import NUM_E2E_ACTIONS, NUM_E2E_OBS, EndToEndConfig, EndToEndObservation
 
-        sd = load_checkpoint(checkpoint, "policy checkpoint", ("actor_state_dict",),
-                             "train one with `resloco train --env.variant baseline-RL`",
-                             kind="pi_rf")["actor_state_dict"]
+        ck = load_checkpoint(checkpoint, "policy checkpoint", ("actor_state_dict",),
+                             "train one with `resloco train --env.variant baseline-RL`", kind="pi_rf")
+        sd = ck["actor_state_dict"]
+        iface = (ck.get("infos") or {}).get("end_to_end")
+        self.e2e = EndToEndConfig(**iface) if iface else EndToEndConfig(action_clip=1.0)
+        """The joint interface the policy was trained with (a checkpoint without one predates the action
+        bound, and had actions bounded to ±1). Its controller must use it (``make_controller`` does)."""
         if "estimator.0.weight" not in sd:
             raise ValueError(f"policy checkpoint {checkpoint!r} has no state estimator; baseline-RL needs one "
                              f"trained with `resloco train --env.variant baseline-RL`")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import resource
 import time
+from dataclasses import asdict
 
 import numpy as np
 import torch
@@ -237,7 +238,7 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
                 rows[-1]["val_s"] = time.time() - t_val
                 if val["success_rate"] > val_best:
                     val_best = val["success_rate"]
-                    _save(runner, os.path.join(out, "best.pt"), it)
+                    _save(runner, os.path.join(out, "best.pt"), it, cfg)
                 if bar is not None:
                     bar.write(f"iteration {it}: validation success {100 * val['success_rate']:.1f} % "
                               f"(best {100 * val_best:.1f} %)")
@@ -247,7 +248,7 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
                 level = new_level
                 env.set_level(level)
             if (it + 1) % cfg.save_every == 0 or it + 1 == cfg.iterations:
-                _save(runner, ckpt, it)
+                _save(runner, ckpt, it, cfg)
                 write_curve(curve_path, rows)
                 plot_curve(out)
     finally:
@@ -361,7 +362,7 @@ def _validate(runner, cfg: TrainConfig, out: str, it: int) -> dict:
     """The current policy as its controller (res-all, or the variant trained) on the validation set
     (deterministic: the actor's mean)."""
     path = os.path.join(out, "val_policy.pt")
-    _save(runner, path, it)
+    _save(runner, path, it, cfg)
     name = cfg.env.variant
     res = evaluate((name,), out=os.path.join(out, "val"), seed=cfg.val_seed, n=cfg.val_episodes,
                    policy=path, jobs=max(1, min(cfg.workers, cfg.val_episodes)), duration=cfg.val_duration,
@@ -380,9 +381,13 @@ def _validate_table2(cfg: TrainConfig, out: str) -> int:
     return int(sum(got["success_strict"]))
 
 
-def _save(runner, path: str, it: int) -> None:
+def _save(runner, path: str, it: int, cfg: TrainConfig) -> None:
+    """The runner's checkpoint; baseline-RL's also carries its joint interface (``end_to_end``: the PD
+    gains, the action scale and bound), which every later run of the policy uses."""
     runner.current_learning_iteration = it
     infos = {"resloco": stamp("pi_rf"), "rng": _rng_state()}
+    if check_variant(cfg.env.variant).end_to_end:
+        infos["end_to_end"] = asdict(cfg.env.e2e)
     atomic_write(path, lambda tmp: runner.save(tmp, infos=infos))
 
 

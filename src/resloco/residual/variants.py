@@ -62,15 +62,17 @@ class ActionSpace:
         return out
 
     def split(self, a: np.ndarray) -> dict[str, np.ndarray]:
-        """The action (N, size), clipped to [−1, 1], as its four parts (absent parts zero), unscaled; the
+        """The action (N, size) as its parts (absent parts zero), unscaled, each clipped to [−1, 1] but
+        baseline-RL's joint targets, which its controller bounds (``EndToEndConfig.action_clip``); the
         parts keep the action's dtype."""
-        a = np.clip(np.asarray(a), -1.0, 1.0)
+        a = np.asarray(a)
         if a.ndim != 2 or a.shape[1] != self.size:
             raise ValueError(f"action of shape {a.shape} does not fit this action space; expected (N, {self.size})")
         out, k = {}, 0
         for name, n in self.PARTS:
             if getattr(self, name):
-                out[name] = a[:, k:k + n]
+                part = a[:, k:k + n]
+                out[name] = part if name == "targets" else np.clip(part, -1.0, 1.0)
                 k += n
             else:
                 out[name] = np.zeros((a.shape[0], n), dtype=a.dtype)
