@@ -49,7 +49,8 @@ def test_zero_action_stands_on_flat_ground():
     ctl = EndToEndController(1)
     loop = ClosedLoop(sim, ctl, leg_loop="numpy")
     loop.reset()
-    for _ in range(200):
+    assert ctl.cfg.mpc_period == ctl.e2e.policy_period == 0.02  # the policy's period, not the MPC's
+    for _ in range(100):  # 2 s (after 3.45 s of sagging a calf touches the ground)
         loop.advance(np.zeros((1, 3)))
         st = loop.observe()
     fallen, shin, _ = loop.status(st)
@@ -80,6 +81,8 @@ def test_training_env_contract_for_baseline_rl():
     env = ResidualFootstepEnv(EnvConfig(num_envs=3, seed=4, ranges=FLAT, variant="baseline-RL"))
     twin = ResidualFootstepEnv(EnvConfig(num_envs=3, seed=4, ranges=FLAT, variant="baseline-RL"))
     o = env.get_observations()
+    assert env.period == 0.02 and env.max_episode_length == 500  # 50 Hz, 10 s episodes
+    t0 = env.ctl.tick
     assert o["policy"].shape == (3, NUM_E2E_OBS) and o["critic"].shape == (3, NUM_E2E_OBS + NUM_PRIVILEGED_E2E)
     torch.testing.assert_close(o["critic"], twin.get_observations()["critic"])  # reset is deterministic
     g = torch.Generator().manual_seed(0)
@@ -88,6 +91,7 @@ def test_training_env_contract_for_baseline_rl():
         o, r, done, extras = env.step(a)
         o2, r2, _, _ = twin.step(a)
         assert torch.isfinite(r).all() and not (done & extras["time_outs"]).any()
+    assert env.ctl.tick - t0 == 40 * 20  # each step is one policy period of 20 PD ticks
     torch.testing.assert_close(o["critic"], o2["critic"])
     priv = o["critic"][:, NUM_E2E_OBS:]
     truth = priv[:, ESTIMATE_TARGETS]

@@ -88,7 +88,7 @@ def test_joint_position_residuals_reach_the_leg_torques():
 
 @pytest.mark.parametrize("variant", ["phase", "fpos-phase-dynRL", "jpos-dynRL", "baseline-RL"])
 def test_smoke_training_of_each_variant_resumes_and_runs_as_its_controller(tmp_path, variant):
-    e2e = EndToEndConfig(kp=25.0, action_clip=3.0)  # baseline-RL's joint interface travels with its policy
+    e2e = EndToEndConfig(kp=25.0, action_clip=3.0, policy_period=0.01)  # baseline-RL's interface travels with it
     cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=1, ranges=FLAT, variant=variant, e2e=e2e),
                       ppo=PPOConfig(num_steps_per_env=6, critic_warmup=0), iterations=1, workers=1,
                       save_every=1, val_every=0)
@@ -103,6 +103,7 @@ def test_smoke_training_of_each_variant_resumes_and_runs_as_its_controller(tmp_p
                        policy=os.path.join(out, "checkpoint.pt"))
     assert np.isfinite(res[0]["trace"]["qpos"]).all()
     if variant == "baseline-RL":
-        assert make_controller(variant, 1, policy=os.path.join(out, "checkpoint.pt")).e2e == e2e
+        ctl = make_controller(variant, 1, policy=os.path.join(out, "checkpoint.pt"))
+        assert ctl.e2e == e2e and ctl.cfg.mpc_period == 0.01
     with pytest.raises(ValueError, match="needs a policy"):
         make_controller(variant, 1, policy=str(tmp_path / "missing.pt"))

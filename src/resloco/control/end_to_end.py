@@ -1,7 +1,7 @@
 """baseline-RL's low level: an end-to-end policy's joint-position targets tracked by joint PD at 1 kHz.
 
 The paper's end-to-end baseline (after Ji et al. 2022, "concurrent" training of a policy and a state
-estimator) has no model: a policy at the control period (100 Hz, the rate π_RF runs at) sets joint
+estimator) has no model: a policy at ``policy_period`` (50 Hz) sets joint
 targets q* = q₀ + ``action_scale``·a around the standing pose q₀ (``go1.HOME_JOINTS``), a bounded by
 ``action_clip``, and every 1 kHz tick applies τ = k_p (q* − q) − k_d q̇, clipped to the motor limits.
 The policy's observation (:class:`EndToEndObservation`) is proprioception only: command, gravity in the
@@ -16,7 +16,7 @@ not have (footholds, MPC forces, residual dynamics) are NaN or zero, and its gai
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -44,6 +44,10 @@ class EndToEndConfig:
     """Joint damping (N m s/rad)."""
     action_scale: float = 0.25
     """Joint-target offset from the standing pose per unit action (rad)."""
+    policy_period: float = 0.02
+    """Seconds between two policy actions: 50 Hz, legged_gym's rate for its Go1 and A1 (its targets held
+    over four 5 ms steps). The PD still ticks at 1 kHz; the episode runner and the training env step the
+    policy at this period (``EndToEndController.cfg.mpc_period``)."""
     action_clip: float = 4.0
     """Bound on each action before ``action_scale``: targets within ±1 rad of the standing pose at the
     defaults. Under the trunk's weight alone the PD at k_p 20 holds the joints up to 0.45 rad below q₀
@@ -53,7 +57,8 @@ class EndToEndConfig:
     def __post_init__(self):
         for name, v, lo, hi in (("kp", self.kp, 0.0, 200.0), ("kd", self.kd, 0.0, 20.0),
                                 ("action_scale", self.action_scale, 0.0, 1.0),
-                                ("action_clip", self.action_clip, 0.0, 20.0)):
+                                ("action_clip", self.action_clip, 0.0, 20.0),
+                                ("policy_period", self.policy_period, 0.0, 0.1)):
             if not lo < v <= hi:
                 raise ValueError(f"end-to-end {name}={v!r} out of range; allowed: {lo:g} < {name} <= {hi:g}")
 
@@ -89,7 +94,7 @@ class EndToEndController:
     def __init__(self, num_envs: int, cfg: ControllerConfig = ControllerConfig(),
                  e2e: EndToEndConfig = EndToEndConfig()):
         N = self.num_envs = num_envs
-        self.cfg, self.e2e = cfg, e2e
+        self.cfg, self.e2e = replace(cfg, mpc_period=e2e.policy_period), e2e  # its period is the policy's
         self.gait = _Gait(N)
         self.mpc = _NoMPC(N)
         self.rd = None

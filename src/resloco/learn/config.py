@@ -44,7 +44,8 @@ class EnvConfig:
     seed: int = 0
     """Seed of the episodes' draws (with the env index and the episode count)."""
     episode_length: int = 1000
-    """Ticks per episode (10 s at 100 Hz)."""
+    """Controller periods per episode (10 s at 100 Hz; :meth:`episode_steps` counts them in policy
+    steps)."""
     ranges: RandomizationRanges = field(default_factory=lambda: RandomizationRanges(randomize_mpc_weights=True))
     """Table I's ranges; the MPC weights are drawn per episode too (the paper's proposed model)."""
     level: float = 1.0
@@ -134,6 +135,16 @@ class EnvConfig:
         check_variant(self.variant)
         if self.dataset_dir is not None and check_variant(self.variant).rd != "analytic":
             raise ValueError(f"env dataset_dir records the analytic residual; variant {self.variant} has none")
+
+    def policy_period(self) -> float:
+        """Seconds per policy step: the controller's period, or baseline-RL's own
+        (``EndToEndConfig.policy_period``)."""
+        return self.e2e.policy_period if check_variant(self.variant).end_to_end else self.controller.mpc_period
+
+    def episode_steps(self) -> int:
+        """Policy steps per episode: ``episode_length`` periods of the controller (10 s), counted in
+        policy steps (baseline-RL's 50 Hz policy steps half as many)."""
+        return int(round(self.episode_length * self.controller.mpc_period / self.policy_period()))
 
     def first_push_time(self) -> float:
         """Earliest start of a random push (s): half a second after settling and the command ramp."""

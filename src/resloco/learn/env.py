@@ -98,7 +98,9 @@ class ResidualFootstepEnv(VecEnv):
         v = check_variant(cfg.variant)
         self.space = v.actions
         self.num_actions = v.actions.size
-        self.max_episode_length = cfg.episode_length
+        self.max_episode_length = cfg.episode_steps()
+        self.period = cfg.policy_period()
+        """Seconds per step (the controller's period; baseline-RL's policy period)."""
         self.device = device
         self.episode_length_buf = torch.zeros(N, dtype=torch.long)
         self._episode_count = np.zeros(N, dtype=np.int64)
@@ -117,7 +119,7 @@ class ResidualFootstepEnv(VecEnv):
             self.ctl.rd = ActionResidual(N)
         self.ctl.joint_residual = v.actions.joints
         self.ctl.terrains = [w.cfg.terrain for w in self.sim.worlds]
-        self.decimation = cfg.controller.decimation
+        self.decimation = self.ctl.cfg.decimation
         self.cmd = np.zeros((N, 3))
         self.cmd_now = np.zeros((N, 3))
         self.obs_builder = EndToEndObservation(N) if self.e2e else ObservationBuilder(N)
@@ -303,7 +305,7 @@ class ResidualFootstepEnv(VecEnv):
             e[:, 5] = 0.0
             r = (r + c.c_state * np.linalg.norm(self._w * e, axis=1) + torque
                  + c.c_foothold * np.linalg.norm(self.ctl.dp_res_h.reshape(-1, 12), axis=1))
-        return np.where(failed, c.r_fail, r * c.controller.mpc_period)
+        return np.where(failed, c.r_fail, r * self.period)
 
     def _shaping_e2e(self, st: RobotState, v_h: np.ndarray, shin: np.ndarray) -> np.ndarray:
         """baseline-RL's shaping terms (per second, ``EndToEndRewards``), the usual ones of end-to-end
@@ -324,7 +326,7 @@ class ResidualFootstepEnv(VecEnv):
         contact = self.sim.foot_contact_forces()[..., 2] > 1.0
         self._touchdown = contact & ~self._contact
         self._air_at_touchdown = np.where(self._touchdown, self._air_time, 0.0)
-        self._air_time = np.where(contact, 0.0, self._air_time + self.cfg.controller.mpc_period)
+        self._air_time = np.where(contact, 0.0, self._air_time + self.period)
         self._contact = contact
 
     def timing_summary(self) -> dict:

@@ -94,9 +94,10 @@ class EndToEndPolicy:
                              "train one with `resloco train --env.variant baseline-RL`", kind="pi_rf")
         sd = ck["actor_state_dict"]
         iface = (ck.get("infos") or {}).get("end_to_end")
-        self.e2e = EndToEndConfig(**iface) if iface else EndToEndConfig(action_clip=1.0)
-        """The joint interface the policy was trained with (a checkpoint without one predates the action
-        bound, and had actions bounded to ±1). Its controller must use it (``make_controller`` does)."""
+        self.e2e = EndToEndConfig(**{"action_clip": 1.0, "policy_period": 0.01, **(iface or {})})
+        """The joint interface the policy was trained with. A checkpoint without one predates the action
+        bound (actions bounded to ±1), and one without a policy period the 50 Hz policy (100 Hz). Its
+        controller must use it (``make_controller`` does)."""
         if "estimator.0.weight" not in sd:
             raise ValueError(f"policy checkpoint {checkpoint!r} has no state estimator; baseline-RL needs one "
                              f"trained with `resloco train --env.variant baseline-RL`")

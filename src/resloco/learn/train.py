@@ -209,7 +209,7 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
                                 rollout=cfg.rollout, parts=parts, estimator_opt=est_opt)
             stats = env.stats.pop()
             dt = time.time() - t_it
-            hazard = stats.pop("falls_per_step") * cfg.env.episode_length
+            hazard = stats.pop("falls_per_step") * cfg.env.episode_steps()
             # counted on from the last row: a resumed run may use another batch size than its past
             steps_before = int(float(rows[-1]["policy_steps"])) if rows else it * steps_per_it
             stat_keys = ("update_s", "kl", "clip_fraction", "learning_rate", *(STD_COLUMNS[n] for n in parts))

@@ -191,7 +191,7 @@ class ParallelEnv(VecEnv):
         self.num_envs = cfg.num_envs
         self.num_actions = check_variant(cfg.variant).actions.size
         self.num_policy_obs = observation_sizes(cfg.variant)[0]
-        self.max_episode_length = cfg.episode_length
+        self.max_episode_length = cfg.episode_steps()
         self.device = device
         self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)
         self.counts = split_counts(cfg.num_envs, workers)
