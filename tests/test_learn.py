@@ -471,3 +471,13 @@ def test_stand_prob_zeroes_whole_episodes_commands_and_leaves_the_other_draws():
         assert a.friction == b.friction and a.payload_mass == b.payload_mass and a.terrain == b.terrain
     with pytest.raises(ValueError, match="stand_prob"):
         EnvConfig(stand_prob=1.5)
+
+
+def test_timing_report_skips_an_answer_that_is_not_one():
+    """A run stopped mid-rollout gets the rollout's answer to its timing request: no timing.json of it."""
+    from resloco.learn.train import _worker_timing
+
+    good = [{"step_s": 1.0, "wall_s": 2.0}, {"step_s": 1.5, "wall_s": 2.0}]
+    assert _worker_timing(good, 9.0) == good
+    assert _worker_timing({"step_s": 1.0}, 9.0) == [{"step_s": 1.0, "wall_s": 9.0}]  # an env in this process
+    assert _worker_timing([{"obs": [[0.5]], "rewards": [0.1]}, good[1]], 9.0) is None

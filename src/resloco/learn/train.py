@@ -255,10 +255,10 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
         if bar is not None:
             bar.close()
         try:  # where the time went, for `resloco bench train`
-            tm = env.env.timing_summary()
-            write_json(os.path.join(out, "timing.json"), {
-                "workers": tm if isinstance(tm, list) else [{**tm, "wall_s": time.time() - t0}],
-                "main": {"wall_s": time.time() - t0, "update_s": update_total, **cpu_since(cpu0)}})
+            tm = _worker_timing(env.env.timing_summary(), time.time() - t0)
+            if tm is not None:
+                write_json(os.path.join(out, "timing.json"), {
+                    "workers": tm, "main": {"wall_s": time.time() - t0, "update_s": update_total, **cpu_since(cpu0)}})
         except Exception:  # noqa: BLE001 - a report, never a reason to lose the run's files
             pass
         if hasattr(env.env, "close"):
@@ -268,6 +268,14 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
         if writer is not None:
             writer.close()
     return {"iterations": cfg.iterations, "wall_s": time.time() - t0, "curve": curve_path, "checkpoint": ckpt}
+
+
+def _worker_timing(tm, wall_s: float) -> list[dict] | None:
+    """The per-worker timing report from ``timing_summary`` (a list from worker processes, a dict from
+    an env in this process, which gets ``wall_s``), or None where an answer is not one: a run stopped
+    in the middle of a rollout (Ctrl-C, SIGTERM) gets the rollout's answer instead."""
+    rows = tm if isinstance(tm, list) else [{**tm, "wall_s": wall_s}]
+    return rows if all(isinstance(w, dict) and "step_s" in w for w in rows) else None
 
 
 def _previous_gamma(out: str) -> float | None:
