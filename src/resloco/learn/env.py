@@ -119,7 +119,6 @@ class ResidualFootstepEnv(VecEnv):
             self.ctl.rd = ActionResidual(N)
         self.ctl.joint_residual = v.actions.joints
         self.ctl.terrains = [w.cfg.terrain for w in self.sim.worlds]
-        self.decimation = self.ctl.cfg.decimation
         self.cmd = np.zeros((N, 3))
         self.cmd_now = np.zeros((N, 3))
         self.obs_builder = EndToEndObservation(N) if self.e2e else ObservationBuilder(N)

@@ -391,7 +391,7 @@ def _validate_table2(cfg: TrainConfig, out: str) -> int:
 
 def _save(runner, path: str, it: int, cfg: TrainConfig) -> None:
     """The runner's checkpoint; baseline-RL's also carries its joint interface (``end_to_end``: the PD
-    gains, the action scale and bound), which every later run of the policy uses."""
+    gains, the action scale and bound, the policy period), which every later run of the policy uses."""
     runner.current_learning_iteration = it
     infos = {"resloco": stamp("pi_rf"), "rng": _rng_state()}
     if check_variant(cfg.env.variant).end_to_end:
