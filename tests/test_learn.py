@@ -151,6 +151,15 @@ def test_async_rollout_in_worker_processes_is_consistent():
         TrainConfig(rollout="threads")
 
 
+def test_the_command_level_draws_commands_apart_from_the_curriculum_level():
+    flat = RandomizationRanges(terrain_kinds=("flat",), terrain_probs=(1.0,), payload_mass=(1.0, 2.0))
+    apart = ResidualFootstepEnv(EnvConfig(num_envs=4, seed=1, level=0.0, command_level=1.0, ranges=flat))
+    coupled = ResidualFootstepEnv(EnvConfig(num_envs=4, seed=1, level=0.0, ranges=flat))
+    assert np.all(coupled.cmd == 0.0) and np.abs(apart.cmd).max() > 0.5  # full commands at level 0
+    assert np.all(np.abs(apart.cmd) <= [2.0, 1.0, 1.0])
+    assert [w.cfg.payload_mass for w in apart.sim.worlds] == [0.0] * 4  # the payload keeps the level
+
+
 def test_curriculum_scales_the_ranges_and_moves_with_the_fall_hazard():
     full = RandomizationRanges()
     easy = full.scaled(0.0)
@@ -160,6 +169,13 @@ def test_curriculum_scales_the_ranges_and_moves_with_the_fall_hazard():
     assert full.scaled(1.0) == full
     with pytest.raises(ValueError, match="level"):
         full.scaled(1.5)
+    apart = full.scaled(0.0, command_level=1.0)  # the commands on their own level
+    assert apart.cmd_vel == full.cmd_vel and apart.payload_mass == (0.0, 0.0) and apart.bumpiness == (0.0, 0.0)
+    assert full.scaled(1.0, command_level=0.25).cmd_vel[0] == (-0.5, 0.5)
+    with pytest.raises(ValueError, match="command_level"):
+        full.scaled(0.5, command_level=-0.1)
+    with pytest.raises(ValueError, match="command_level"):
+        EnvConfig(command_level=2.0)
     c = CurriculumConfig(start=0.2, step=0.05, up_below=0.3, down_above=1.0)
     assert c.next_level(0.2, 0.1) == 0.25 and c.next_level(0.2, 2.0) == 0.15 and c.next_level(0.2, 0.5) == 0.2
     assert c.next_level(1.0, 0.0) == 1.0 and c.next_level(0.0, 5.0) == 0.0

@@ -51,6 +51,10 @@ class EnvConfig:
     level: float = 1.0
     """Curriculum level in [0, 1]: episodes are drawn from ``ranges.scaled(level)``; training moves it
     (see ``CurriculumConfig``), evaluation keeps the full ranges."""
+    command_level: float | None = None
+    """The level the commands are drawn at, apart from the curriculum's (``ranges.scaled``): 1 draws
+    Table I's full command range from the first episode while terrain, payload and the rest follow
+    the curriculum (legged_gym's practice). None: the commands scale with the curriculum level."""
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     dp_scale: tuple[float, float, float] = DP_SCALE
     """Foothold residual per unit action, x, y, z (m, yaw-aligned frame)."""
@@ -129,6 +133,8 @@ class EnvConfig:
                                   ("r_fail", self.r_fail <= 0, "<= 0 (the reward of a fall tick)"),
                                   ("dataset_env_stride", self.dataset_env_stride >= 1, ">= 1"),
                                   ("level", 0.0 <= self.level <= 1.0, "0 to 1"),
+                                  ("command_level", self.command_level is None
+                                   or 0.0 <= self.command_level <= 1.0, "None or 0 to 1"),
                                   ("stand_prob", 0.0 <= self.stand_prob <= 1.0, "0 to 1")):
             if not ok:
                 raise ValueError(f"env {name}={getattr(self, name)!r} is invalid; allowed: {allowed}")

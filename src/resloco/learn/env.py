@@ -186,7 +186,7 @@ class ResidualFootstepEnv(VecEnv):
 
     def set_level(self, level: float) -> None:
         """Curriculum level for the episodes that start from now on."""
-        self._ranges = self.cfg.ranges.scaled(float(level))
+        self._ranges = self.cfg.ranges.scaled(float(level), self.cfg.command_level)
         self.level = float(level)
 
     def _world_config(self, p, i: int) -> WorldConfig:

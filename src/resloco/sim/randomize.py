@@ -93,13 +93,15 @@ class RandomizationRanges:
                 f"{len(self.terrain_kinds)} non-negative values with a positive sum"
             )
 
-    def scaled(self, level: float) -> RandomizationRanges:
+    def scaled(self, level: float, command_level: float | None = None) -> RandomizationRanges:
         """These ranges shrunk towards the easiest episode by a curriculum ``level`` in [0, 1] (1 = these
         ranges unchanged). Command, CoM offset, initial rotation and height, payload and bumpiness are
         scaled towards 0; friction's lower end moves towards its upper end. Terrain kinds and the MPC
-        weight ranges are kept."""
-        if not 0.0 <= level <= 1.0:
-            raise ValueError(f"curriculum level={level!r} is invalid; allowed: 0 <= level <= 1")
+        weight ranges are kept. ``command_level`` scales the command instead, when given."""
+        for name, value in (("level", level), ("command_level", level if command_level is None else command_level)):
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"curriculum {name}={value!r} is invalid; allowed: 0 <= {name} <= 1")
+        cmd_level = level if command_level is None else command_level
 
         def sc(pair):
             return (pair[0] * level, pair[1] * level)
@@ -107,7 +109,7 @@ class RandomizationRanges:
         lo, hi = self.friction
         return replace(
             self,
-            cmd_vel=tuple(sc(p) for p in self.cmd_vel),
+            cmd_vel=tuple((p[0] * cmd_level, p[1] * cmd_level) for p in self.cmd_vel),
             friction=(hi - level * (hi - lo), hi),
             payload_mass=sc(self.payload_mass),
             bumpiness=sc(self.bumpiness),
