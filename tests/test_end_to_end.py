@@ -107,6 +107,23 @@ def test_training_env_contract_for_baseline_rl():
     assert done[0] and not extras["time_outs"][0] and r[0] == env.cfg.r_fail
 
 
+def test_only_positive_clips_the_step_reward_at_zero_but_keeps_the_failure_reward():
+    from resloco.learn.config import EndToEndRewards
+
+    def rewards(only_positive: bool):
+        cfg = EnvConfig(num_envs=3, seed=4, ranges=FLAT, variant="baseline-RL", r_alive=0.0, r_fail=-2.0,
+                        e2e_rewards=EndToEndRewards(c_vz=-50.0, c_action_rate=-5.0, only_positive=only_positive))
+        env = ResidualFootstepEnv(cfg)
+        g = torch.Generator().manual_seed(1)
+        out = [env.step(2.0 * torch.randn(3, 12, generator=g))[1] for _ in range(15)]
+        return torch.stack(out)
+
+    raw, clipped = rewards(False), rewards(True)
+    assert (raw < 0).any()  # the shaping outweighs the tracking kernels on these steps
+    assert ((clipped >= 0) | (clipped == -2.0)).all()
+    torch.testing.assert_close(clipped, torch.where((raw < 0) & (raw != -2.0), 0.0, raw))
+
+
 def test_estimator_learns_the_velocity_and_is_not_trained_by_the_policy_loss():
     torch.manual_seed(0)
     obs = TensorDict({"policy": torch.zeros(1, 10)}, batch_size=[1])

@@ -35,6 +35,9 @@ class EndToEndRewards:
     r_air_time: float = 1.0
     """Weight of each foot's air time minus 0.5 s, at the tick it touches down, while the command is
     above 0.1 (m/s + rad/s)."""
+    only_positive: bool = False
+    """Clip each step's reward, all terms but the failure reward summed, at 0 (legged_gym's
+    ``only_positive_rewards``): the shaping terms then cannot make an early fall pay."""
 
 
 @dataclass(frozen=True)

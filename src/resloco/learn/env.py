@@ -298,6 +298,8 @@ class ResidualFootstepEnv(VecEnv):
         torque = c.c_torque * np.linalg.norm(self.tau, axis=1)
         if self.e2e:
             r = r + torque + self._shaping_e2e(st, v_h, shin)
+            if c.e2e_rewards.only_positive:
+                r = np.maximum(r, 0.0)
         else:
             e = self.ctl.x_ref - self.ctl.x
             e[:, 0:2] = 0.0  # position xy is integrated from the command; its error shows in velocity
