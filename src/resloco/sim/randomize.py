@@ -98,18 +98,18 @@ class RandomizationRanges:
         ranges unchanged). Command, CoM offset, initial rotation and height, payload and bumpiness are
         scaled towards 0; friction's lower end moves towards its upper end. Terrain kinds and the MPC
         weight ranges are kept. ``command_level`` scales the command instead, when given."""
-        for name, value in (("level", level), ("command_level", level if command_level is None else command_level)):
+        cmd_level = level if command_level is None else command_level
+        for name, value in (("level", level), ("command_level", cmd_level)):
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"curriculum {name}={value!r} is invalid; allowed: 0 <= {name} <= 1")
-        cmd_level = level if command_level is None else command_level
 
-        def sc(pair):
-            return (pair[0] * level, pair[1] * level)
+        def sc(pair, k=level):
+            return (pair[0] * k, pair[1] * k)
 
         lo, hi = self.friction
         return replace(
             self,
-            cmd_vel=tuple((p[0] * cmd_level, p[1] * cmd_level) for p in self.cmd_vel),
+            cmd_vel=tuple(sc(p, cmd_level) for p in self.cmd_vel),
             friction=(hi - level * (hi - lo), hi),
             payload_mass=sc(self.payload_mass),
             bumpiness=sc(self.bumpiness),
