@@ -244,8 +244,9 @@ def _replay(calls, cfg, weights):
     return np.array([mpc.solve(*c) for c in calls]), mpc
 
 
+@pytest.mark.parametrize("ldp", [False, True])
 @pytest.mark.parametrize("randomised_weights", [False, True])
-def test_compiled_mpc_gives_the_numpy_forces(randomised_weights):
+def test_compiled_mpc_gives_the_numpy_forces(randomised_weights, ldp):
     from dataclasses import replace
 
     calls = _recorded_mpc_calls()
@@ -255,13 +256,13 @@ def test_compiled_mpc_gives_the_numpy_forces(randomised_weights):
         for c in cs:
             patterns |= {c[3][n].tobytes() for n in range(3)}
         ref, a = _replay(cs, MPCConfig(compiled=False), weights)
-        got, b = _replay(cs, MPCConfig(compiled=True), weights)
+        got, b = _replay(cs, MPCConfig(compiled=True, ldp=ldp), weights)
         scale = np.abs(ref).max(axis=(2, 3), keepdims=True) + 1.0
         assert np.abs(got - ref).max() / scale.min() < 1e-9, name
         assert b.stats.failures == a.stats.failures == 0
         np.testing.assert_allclose(b._lam, a._lam, atol=1e-9 * np.abs(a._lam).max())  # the warm starts agree
         if name == "res-dyn":  # a fault in one gain shows
-            bad, _ = _replay(cs, replace(MPCConfig(compiled=True), w_u=1.01e-5), weights)
+            bad, _ = _replay(cs, replace(MPCConfig(compiled=True, ldp=ldp), w_u=1.01e-5), weights)
             assert np.abs(bad - ref).max() / scale.min() > 1e-6
     assert len(patterns) >= 5  # settling, trot switches inside the horizon, the faster gait's
 

@@ -15,6 +15,8 @@
   step (compiled leg loop and MPC, one 100 Hz period at a time), against bare ``mj_step`` replaying the
   torques it applied at every step; ``rounds`` interleaved pairs (loop, bare), the median reported with
   the spread.
+- ``ldp_overhead_ratio_closed_loop`` / ``ldp_mpc_tick_ms_closed_loop``: the same, in the same rounds, with
+  the QPs handed to daqp in their least-distance form (``MPCConfig.ldp``).
 - ``residual_dynamics``: the cost of res-dyn's analytic residual and resdyn-window's sliding-window
   regression per world and MPC tick, beside the MPC tick of the same closed loop (:func:`residual_cost`).
 """
@@ -102,14 +104,15 @@ def _bare(worlds, taus: np.ndarray, run: int = 1) -> float:
     return time.perf_counter() - t0
 
 
-def _compiled_loop(num_worlds: int, seconds: float, cmd=(0.5, 0.0, 0.0), warmup: float = 1.0):
+def _compiled_loop(num_worlds: int, seconds: float, cmd=(0.5, 0.0, 0.0), warmup: float = 1.0,
+                   cfg: ControllerConfig | None = None):
     """As :func:`_closed_loop`, on the loop that training, eval and the experiments run
     (:class:`~resloco.closed_loop.ClosedLoop`: compiled leg loop and MPC), 100 Hz periods; the torques of
     every physics step are logged for the bare replay. Returns :func:`_closed_loop`'s four and the worlds'
     final qpos (N, 19)."""
     sim = BatchSim([WorldConfig() for _ in range(num_worlds)])
     sim.reset()
-    ctl = Controller(num_worlds, ControllerConfig())
+    ctl = Controller(num_worlds, cfg or ControllerConfig())
     loop = ClosedLoop(sim, ctl, "ground-truth", "compiled")
     if loop.fused is None:
         raise RuntimeError(f"the compiled leg loop does not run here: {loop.why_numpy}")
@@ -205,12 +208,14 @@ def bench_control(num_worlds: int = 100, seconds: float = 1.0, rounds: int = 5) 
     bareC = _bare(snapC, tausC)
     stC = ctlC.mpc.stats
     _compiled_loop(2, 0.05, warmup=0.1)  # compile the leg loop outside the timing
-    ratios, ticks = [], []
-    for _ in range(rounds):  # the host's speed drifts within a minute: pairs (loop, bare), median over them
-        wallL, tausL, ctlL, snapL, _ = _compiled_loop(num_worlds, seconds)
-        ratios.append(wallL / _bare(snapL, tausL, run=ctlL.cfg.decimation))
-        stL = ctlL.mpc.stats
-        ticks.append(float(np.median(np.asarray(stL.build_s) + np.asarray(stL.solve_s)) * 1e3))
+    ldp = replace(c0, mpc=replace(c0.mpc, ldp=True))
+    ratios, ticks, ratios_ldp, ticks_ldp = [], [], [], []
+    for _ in range(rounds):  # the host's speed drifts within a minute: (loop, bare) pairs, median over them
+        for cfg, rs, ts in ((c0, ratios, ticks), (ldp, ratios_ldp, ticks_ldp)):
+            wallL, tausL, ctlL, snapL, _ = _compiled_loop(num_worlds, seconds, cfg=cfg)
+            rs.append(wallL / _bare(snapL, tausL, run=ctlL.cfg.decimation))
+            stL = ctlL.mpc.stats
+            ts.append(float(np.median(np.asarray(stL.build_s) + np.asarray(stL.solve_s)) * 1e3))
     return {
         "machine": f"{platform.processor() or platform.machine()}, {__import__('os').cpu_count()} cores",
         "solver": ControllerConfig().mpc.solver,
@@ -223,6 +228,10 @@ def bench_control(num_worlds: int = 100, seconds: float = 1.0, rounds: int = 5) 
                                               "max": float(max(ratios)), "values": [float(r) for r in ratios]},
         "mpc_tick_ms_closed_loop": float(np.median(ticks)),
         "mpc_tick_ms_closed_loop_rounds": [float(t) for t in ticks],
+        "ldp_overhead_ratio_closed_loop": float(np.median(ratios_ldp)),
+        "ldp_overhead_ratio_closed_loop_rounds": [float(r) for r in ratios_ldp],
+        "ldp_mpc_tick_ms_closed_loop": float(np.median(ticks_ldp)),
+        "ldp_mpc_tick_ms_closed_loop_rounds": [float(t) for t in ticks_ldp],
         "mpc_tick_ms_osqp": solvers["osqp"]["tick_ms"],
         "mpc_tick_ms_proxsuite": solvers["proxsuite"]["tick_ms"],
         "solvers_on_recorded_qps": solvers,

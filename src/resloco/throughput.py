@@ -21,7 +21,7 @@ from resloco.parallel import Backend
 
 def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, steps_per_env: int = 200,
                 rollouts: tuple[str, ...] = ("async", "sync"), numpy_leg_loop: bool = True, repeats: int = 3,
-                compiled_mpc: bool = True, variant: str = "res-all") -> dict:
+                compiled_mpc: bool = True, variant: str = "res-all", ldp_mpc: bool = True) -> dict:
     """End-to-end PPO throughput (collection + update) on the Table I mixed terrain, beside the bare
     MuJoCo rate of the same worlds (no controller, no learning) measured in the same run.
 
@@ -35,10 +35,13 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
     Iterations as in training (200 steps per env, actor and critic updated); a run's figure is the
     median over the iterations after the first, whose 2 s all start from a reset: every robot settling
     on four feet at once, with QPs twice the size of a trot's. ``variant``: the learned controller trained
-    (:data:`resloco.residual.variants.VARIANTS`)."""
+    (:data:`resloco.residual.variants.VARIANTS`). ``ldp_mpc``: each round also times the fast path with the
+    MPC's QPs handed to daqp in their least-distance form (``MPCConfig.ldp``), reported as ``ldp_*``."""
     c0 = ControllerConfig()
     fast_ctl = replace(c0, mpc=replace(c0.mpc, compiled=compiled_mpc))
     env_cfg = EnvConfig(num_envs=num_envs, seed=123, controller=fast_ctl, variant=variant)
+    ldp_cfg = replace(env_cfg, controller=replace(fast_ctl, mpc=replace(fast_ctl.mpc, ldp=True)))
+    ldp_mpc = ldp_mpc and compiled_mpc and not fast_ctl.mpc.ldp
     slow_cfg = replace(env_cfg, controller=replace(c0, mpc=replace(c0.mpc, compiled=False)), fused_leg_loop=False)
     # bare physics of the same worlds in one process: the per-core rate
     env = ResidualFootstepEnv(env_cfg)
@@ -53,6 +56,10 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
              "fast": _train_run(env_cfg, workers, iterations, steps_per_env, rollouts[0])}
         if numpy_leg_loop:
             r["numpy"] = _train_run(slow_cfg, workers, iterations, steps_per_env, rollouts[0])
+        if ldp_mpc:
+            r["ldp"] = _train_run(ldp_cfg, workers, iterations, steps_per_env, rollouts[0])
+            r["ldp_over_fast"] = r["ldp"]["policy_steps_per_s"] / r["fast"]["policy_steps_per_s"]
+            r["ldp_end_to_end_over_bare_concurrent"] = r["ldp"]["policy_steps_per_s"] / (r["bare_concurrent"] / 10.0)
         r["end_to_end_over_bare_concurrent"] = r["fast"]["policy_steps_per_s"] / (r["bare_concurrent"] / 10.0)
         if numpy_leg_loop:
             r["fast_over_numpy"] = r["fast"]["policy_steps_per_s"] / r["numpy"]["policy_steps_per_s"]
@@ -87,6 +94,14 @@ def bench_train(num_envs: int = 100, workers: int = 2, iterations: int = 3, step
         out["numpy_policy_steps_per_s"] = stat("numpy", "policy_steps_per_s")["median"]
         out["fast_over_numpy"] = stat("fast_over_numpy")["median"]
         out["fast_over_numpy_rounds"] = stat("fast_over_numpy")
+    if ldp_mpc:
+        out["ldp_policy_steps_per_s"] = stat("ldp", "policy_steps_per_s")["median"]
+        out["ldp_over_fast"] = stat("ldp_over_fast")
+        out["ldp_end_to_end_over_bare_concurrent"] = stat("ldp_end_to_end_over_bare_concurrent")
+        if numpy_leg_loop:
+            out["ldp_over_numpy"] = stat("ldp", "policy_steps_per_s")["median"] / out["numpy_policy_steps_per_s"]
+        ldp_main = rounds[int(np.argsort([r["ldp"]["policy_steps_per_s"] for r in rounds])[len(rounds) // 2])]["ldp"]
+        out["ldp_where_the_time_goes"] = ldp_main["where_the_time_goes"]
     for r in rollouts[1:]:
         run = _train_run(env_cfg, workers, iterations, steps_per_env, r)
         out[f"{r}_rollout"] = run

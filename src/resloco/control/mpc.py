@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from resloco.control import qp
-from resloco.control.mpc_kernel import LIVE_TU, daqp_settings, kernel, live_products, scratch_for
+from resloco.control.mpc_kernel import LIVE_TU, daqp_settings, kernel, ldp_scratch_for, live_products, scratch_for
 from resloco.geometry import GRAVITY, GRAVITY_W, euler_rate_map, rotation_from_rpy, skew
 
 
@@ -65,6 +65,12 @@ class MPCConfig:
     daqp's C solver called directly) instead of the Python loop over worlds. The same problems and
     solver: forces equal to the loop's to rounding (``tests/test_mpc.py``). daqp only: the other solvers
     always run the loop, which also stays the reference (False)."""
+    ldp: bool = False
+    """With ``compiled``: hand daqp each QP as the least-distance problem its set-up would build, with
+    the factorisation done by LAPACK and the friction pyramids' sparsity used
+    (:mod:`resloco.control.mpc_kernel`). The same problems, constraints and warm starts; the forces
+    equal to rounding (``tests/test_mpc.py``), so closed-loop episodes are not bit-identical to the
+    default's."""
 
     def __post_init__(self):
         qp.check_solver(self.solver)
@@ -227,7 +233,8 @@ class ConvexMPC:
         t1 = time.perf_counter()
         if self._work is None:  # daqp's problem and result structs, and the QP's arrays (kept alive here)
             sc = scratch_for(cfg.horizon)
-            self._work = (np.zeros(16, dtype=np.int64), np.zeros(16, dtype=np.int64), sc[:5], *sc[5:])
+            self._work = (np.zeros(16, dtype=np.int64), np.zeros(16, dtype=np.int64), sc[:5], *sc[5:],
+                          cfg.ldp, ldp_scratch_for(cfg.horizon))
         kernel()(P, f_full, self.S2_live, cfg.horizon, offs, J3, L3, f_nom, leg0, nfs, slot_idx,
                  warm_idx, cfg.w_u, cfg.mu, cfg.f_min, cfg.f_max, cfg.warm_start, lam, self.last_u, out, ok,
                  daqp_settings(), *self._work)

@@ -11,6 +11,14 @@ reference: ``tests/test_mpc.py`` checks the two against each other.
 daqp's ``daqp_quadprog`` and ``daqp_dual_init_active`` are called through their C symbols in the
 extension module that the ``daqp`` package ships; the structs are passed as int64 buffers laid out as
 daqp's ``DAQPProblem`` and ``DAQPResult``.
+
+With ``ldp`` (``MPCConfig.ldp``) the kernel hands daqp the problem as the least-distance problem that
+daqp's set-up would build from it: with H = RᵀR (LAPACK's Cholesky and triangular inverse, from SciPy's
+bundled library), x = R⁻¹(v − w) and w = R⁻ᵀf, the QP becomes min ½‖v‖² subject to the bounds and the
+pyramids written in v, M v with M = [R⁻¹; A R⁻¹]. Each pyramid row of A has two non-zeros, so its row of
+M is a sum of two rows of R⁻¹ instead of a dense product; daqp's own set-up forms A R⁻¹ densely with
+plain loops and is most of its time on these problems (``benchmarks/qp_probe.py``). Same constraints in
+the same order, so the multipliers and the warm starts are the same; the forces agree to rounding.
 """
 
 from __future__ import annotations
@@ -119,6 +127,32 @@ def assemble(P, f_full, S2, H, n, a0, nf, J3, L3, f_nom, w_u, mu, f_min, f_max, 
     return Hq, fq, A, bu, bl
 
 
+@lru_cache(maxsize=1)
+def _lapack() -> tuple:
+    """LAPACK's ``dpotrf`` and ``dtrtri`` from SciPy's bundled library (``scipy.linalg.cython_lapack``
+    exports their addresses), as ctypes functions that compiled code can call."""
+    import scipy.linalg.cython_lapack as cl
+
+    api = ctypes.pythonapi
+    api.PyCapsule_GetName.restype, api.PyCapsule_GetName.argtypes = ctypes.c_char_p, [ctypes.py_object]
+    api.PyCapsule_GetPointer.restype = ctypes.c_void_p
+    api.PyCapsule_GetPointer.argtypes = [ctypes.py_object, ctypes.c_char_p]
+    out = []
+    for name, nargs in (("dpotrf", 5), ("dtrtri", 6)):
+        cap = cl.__pyx_capi__[name]
+        out.append(ctypes.CFUNCTYPE(None, *[ctypes.c_void_p] * nargs)(
+            api.PyCapsule_GetPointer(cap, api.PyCapsule_GetName(cap))))
+    return tuple(out)
+
+
+def ldp_scratch_for(horizon: int) -> tuple:
+    """Work arrays of the LDP form (``ldp``): M w, M, w, v, the shifted bounds (upper, lower) and
+    LAPACK's arguments (the characters 'U', 'N' and three ints)."""
+    nv, nc = 12 * horizon, 28 * horizon
+    return (np.zeros(nc), np.zeros(nc * nv), np.zeros(nv), np.zeros(nv), np.zeros(nc), np.zeros(nc),
+            np.array([ord("U"), ord("N")], dtype=np.uint8), np.zeros(3, dtype=np.int32))
+
+
 def scratch_for(horizon: int) -> tuple:
     """Work arrays for :func:`assemble` and the solve, sized for every leg in stance at every stage:
     H, f, A, b_upper, b_lower (float) and sense, x, λ, warm λ (the last three float, sense int32)."""
@@ -132,11 +166,62 @@ def kernel():
     """The compiled batch solve (built on first use, so importing this module costs nothing)."""
     lib = _library()
     quadprog, dual_init = lib.daqp_quadprog, lib.daqp_dual_init_active
+    potrf, trtri = _lapack()
+
+    @numba.njit(cache=False, nogil=True)
+    def to_ldp(Hq, fq, A, bu, bl, nv, nc, w, ldp_scratch):
+        """The LDP of one world's QP: M = [R⁻¹; A R⁻¹] (nc, nv), w = R⁻ᵀf and the bounds on M v,
+        d = b + M w (infinite ones kept). Factors Hq in place: its lower triangle is left holding
+        (R⁻¹)ᵀ. Returns (M, du, dl, ok), ok False where H is not positive definite."""
+        mwb, Mb, _, _, dub, dlb, chars, ints = ldp_scratch
+        M = Mb[:nc * nv].reshape((nc, nv))
+        mw = mwb[:nc]
+        du, dl = dub[:nc], dlb[:nc]
+        # column-major LAPACK sees the C lower triangle as its upper one: dpotrf('U') leaves there
+        # L = Rᵀ with H = L Lᵀ, and dtrtri('U') then leaves L⁻¹ = (R⁻¹)ᵀ in its place
+        ints[0], ints[1], ints[2] = nv, nv, 0
+        potrf(chars.ctypes.data, ints.ctypes.data, Hq.ctypes.data, ints[1:].ctypes.data, ints[2:].ctypes.data)
+        if ints[2] != 0:
+            return M, du, dl, False
+        trtri(chars.ctypes.data, chars[1:].ctypes.data, ints.ctypes.data, Hq.ctypes.data, ints[1:].ctypes.data,
+              ints[2:].ctypes.data)
+        if ints[2] != 0:
+            return M, du, dl, False
+        for i in range(nv):  # w = R⁻ᵀ f
+            s = 0.0
+            for k in range(i + 1):
+                s += Hq[i, k] * fq[k]
+            w[i] = s
+        for i in range(nv):  # the bounds' rows: R⁻¹, and their M w
+            row = M[i]
+            for j in range(i):
+                row[j] = 0.0
+            s = 0.0
+            for j in range(i, nv):
+                row[j] = Hq[j, i]
+                s += row[j] * w[j]
+            mw[i] = s
+            du[i] = 1e30 if bu[i] >= 1e20 else bu[i] + s
+            dl[i] = -1e30 if bl[i] <= -1e20 else bl[i] + s
+        for r in range(nc - nv):  # a pyramid row: A's non-zeros times rows of R⁻¹
+            row = M[nv + r]
+            row[:] = 0.0
+            s = 0.0
+            for c in range(nv):
+                a = A[r, c]
+                if a != 0.0:
+                    s += a * mw[c]
+                    for k in range(c, nv):
+                        row[k] += a * M[c, k]
+            i = nv + r
+            du[i] = 1e30 if bu[i] >= 1e20 else bu[i] + s
+            dl[i] = -1e30 if bl[i] <= -1e20 else bl[i] + s
+        return M, du, dl, True
 
     @numba.njit(cache=False, nogil=True)
     def solve_batch(P, f_full, S2, H, offs, J3, L3, f_nom, first_leg, nfs, slot_idx, warm_idx,
                     w_u, mu, f_min, f_max, warm_start, lam, last_u, out, ok, settings, work_prob, work_res,
-                    scratch, sense_b, x_b, lam_b, warm_b):
+                    scratch, sense_b, x_b, lam_b, warm_b, ldp, ldp_scratch):
         N = P.shape[0]
         for n in range(N):
             nf = nfs[n]
@@ -158,18 +243,36 @@ def kernel():
             lam_new[:] = 0.0
             w0 = 7 * a0 // 3
             p32 = work_prob.view(np.int32)
-            p32[0], p32[1], p32[2] = nv, nc, nv
-            work_prob[2] = Hq.ctypes.data
-            work_prob[3] = fq.ctypes.data
-            work_prob[4] = A.ctypes.data
-            work_prob[5] = bu.ctypes.data
-            work_prob[6] = bl.ctypes.data
+            work_res[:] = 0
+            work_res[1] = lam_new.ctypes.data
+            factored = True
+            w, v = ldp_scratch[2][:nv], ldp_scratch[3][:nv]
+            if ldp:  # min ½‖v‖², dl ≤ M v ≤ du: every constraint a general row, no H, no f
+                M, du, dl, factored = to_ldp(Hq, fq, A, bu, bl, nv, nc, w, ldp_scratch)
+                v[:] = 0.0
+                p32[0], p32[1], p32[2] = nv, nc, 0
+                work_prob[2] = 0
+                work_prob[3] = 0
+                work_prob[4] = M.ctypes.data
+                work_prob[5] = du.ctypes.data
+                work_prob[6] = dl.ctypes.data
+                work_res[0] = v.ctypes.data
+            else:
+                p32[0], p32[1], p32[2] = nv, nc, nv
+                work_prob[2] = Hq.ctypes.data
+                work_prob[3] = fq.ctypes.data
+                work_prob[4] = A.ctypes.data
+                work_prob[5] = bu.ctypes.data
+                work_prob[6] = bl.ctypes.data
+                work_res[0] = x.ctypes.data
             work_prob[7] = sense.ctypes.data
             work_prob[8] = 0
             p32[18], p32[19] = 0, 0
-            work_res[:] = 0
-            work_res[0] = x.ctypes.data
-            work_res[1] = lam_new.ctypes.data
+            if not factored:
+                ok[n] = False
+                lam[n] = 0.0
+                out[n] = last_u[n]
+                continue
             if warm_start:
                 shifted = warm_b[:nc]
                 anyw = False
@@ -180,6 +283,12 @@ def kernel():
                 if anyw:
                     dual_init(work_prob.ctypes.data, shifted.ctypes.data)
             quadprog(work_res.ctypes.data, work_prob.ctypes.data, settings.ctypes.data)
+            if ldp:  # x = R⁻¹(v − w), R⁻¹'s row i being Hq's column i from the diagonal down
+                for i in range(nv):
+                    s = 0.0
+                    for j in range(i, nv):
+                        s += Hq[j, i] * (v[j] - w[j])
+                    x[i] = s
             flag = work_res.view(np.int32)[8]
             good = flag >= 1
             for a in range(nv):
