@@ -37,6 +37,17 @@ def init_ray(address: str) -> None:
         raise ValueError(f"--ray {address!r}: no Ray cluster to connect to ({e})") from None
 
 
+def one_thread() -> None:
+    """Run this process's thread pools, torch's and every BLAS library's (numpy's, SciPy's LAPACK that
+    the MPC's least-distance form calls), on one thread: the body of a worker process that shares the
+    machine's cores with other workers, where a pool's waiting threads would take time from them."""
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(1)
+    threadpool_limits(limits=1, user_api="blas")
+
+
 def ray_dead_errors() -> tuple:
     """The exceptions by which Ray reports a dead actor or worker."""
     from ray.exceptions import RayActorError, WorkerCrashedError

@@ -15,7 +15,7 @@ from resloco.closed_loop import check_estimator
 from resloco.controllers import check_controller, check_rd
 from resloco.experiments.episode import EpisodeConfig, run_episodes
 from resloco.files import write_json, write_report
-from resloco.parallel import Backend
+from resloco.parallel import Backend, one_thread
 from resloco.planning.gait import GaitConfig
 from resloco.sim.randomize import (
     DISTURBANCES,
@@ -80,12 +80,7 @@ SPEED_BANDS = ((0.0, 0.7), (0.7, 1.2), (1.2, float("inf")))
 def _run_batch(task) -> list[dict]:
     """One (variant, slice of the set) job; a module-level function so a process pool can run it."""
     (name, rd, est), eps, policy, rd_checkpoint, progress = task
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover
-        pass
+    one_thread()
     rs = run_episodes(eps, controller=name, record=True, progress=progress, policy=policy, rd=rd, estimator=est,
                       rd_checkpoint=rd_checkpoint)
     return [r["summary"] for r in rs]

@@ -25,7 +25,7 @@ from tensordict import TensorDict
 
 from resloco.learn.config import EnvConfig
 from resloco.learn.env import ResidualFootstepEnv, obs_dict, observation_sizes
-from resloco.parallel import init_ray, ray_dead_errors
+from resloco.parallel import init_ray, one_thread, ray_dead_errors
 from resloco.residual.variants import check_variant
 
 try:
@@ -39,7 +39,7 @@ class EnvServer:
     (:func:`_worker`) and of a Ray actor (:mod:`resloco.parallel`), so both backends run the same code."""
 
     def __init__(self, cfg: EnvConfig):
-        torch.set_num_threads(1)
+        one_thread()
         torch.manual_seed(cfg.seed)  # the action noise of async rollouts
         self.env = ResidualFootstepEnv(cfg)
         self._first_step = None
