@@ -17,6 +17,9 @@
   the spread.
 - ``ldp_overhead_ratio_closed_loop`` / ``ldp_mpc_tick_ms_closed_loop``: the same, in the same rounds, with
   the QPs handed to daqp in their least-distance form (``MPCConfig.ldp``).
+- ``*_one_blas_thread``: the same two, in the same rounds, with every BLAS library on one thread
+  (:func:`resloco.parallel.one_thread`, what training workers and evaluation jobs run); the figures
+  above keep the libraries' own thread pools.
 - ``residual_dynamics``: the cost of res-dyn's analytic residual and resdyn-window's sliding-window
   regression per world and MPC tick, beside the MPC tick of the same closed loop (:func:`residual_cost`).
 """
@@ -30,6 +33,7 @@ from dataclasses import replace
 
 import mujoco
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from resloco.closed_loop import ClosedLoop
 from resloco.control import qp
@@ -209,13 +213,17 @@ def bench_control(num_worlds: int = 100, seconds: float = 1.0, rounds: int = 5) 
     stC = ctlC.mpc.stats
     _compiled_loop(2, 0.05, warmup=0.1)  # compile the leg loop outside the timing
     ldp = replace(c0, mpc=replace(c0.mpc, ldp=True))
-    ratios, ticks, ratios_ldp, ticks_ldp = [], [], [], []
+    # arms: (MPC form, BLAS threads); None keeps the libraries' own pools, 1 is what workers and eval jobs run
+    arms = {(form, threads): ([], []) for form in ("qp", "ldp") for threads in (None, 1)}
     for _ in range(rounds):  # the host's speed drifts within a minute: (loop, bare) pairs, median over them
-        for cfg, rs, ts in ((c0, ratios, ticks), (ldp, ratios_ldp, ticks_ldp)):
-            wallL, tausL, ctlL, snapL, _ = _compiled_loop(num_worlds, seconds, cfg=cfg)
-            rs.append(wallL / _bare(snapL, tausL, run=ctlL.cfg.decimation))
+        for (form, threads), (rs, ts) in arms.items():
+            with threadpool_limits(limits=threads, user_api="blas"):
+                wallL, tausL, ctlL, snapL, _ = _compiled_loop(num_worlds, seconds, cfg=ldp if form == "ldp" else c0)
+                rs.append(wallL / _bare(snapL, tausL, run=ctlL.cfg.decimation))
             stL = ctlL.mpc.stats
             ts.append(float(np.median(np.asarray(stL.build_s) + np.asarray(stL.solve_s)) * 1e3))
+    ratios, ticks = arms[("qp", None)]
+    ratios_ldp, ticks_ldp = arms[("ldp", None)]
     return {
         "machine": f"{platform.processor() or platform.machine()}, {__import__('os').cpu_count()} cores",
         "solver": ControllerConfig().mpc.solver,
@@ -232,6 +240,9 @@ def bench_control(num_worlds: int = 100, seconds: float = 1.0, rounds: int = 5) 
         "ldp_overhead_ratio_closed_loop_rounds": [float(r) for r in ratios_ldp],
         "ldp_mpc_tick_ms_closed_loop": float(np.median(ticks_ldp)),
         "ldp_mpc_tick_ms_closed_loop_rounds": [float(t) for t in ticks_ldp],
+        **{f"{'ldp_' if form == 'ldp' else ''}{key}_one_blas_thread": float(np.median(arms[(form, 1)][i]))
+           for form in ("qp", "ldp")
+           for i, key in enumerate(("overhead_ratio_closed_loop", "mpc_tick_ms_closed_loop"))},
         "mpc_tick_ms_osqp": solvers["osqp"]["tick_ms"],
         "mpc_tick_ms_proxsuite": solvers["proxsuite"]["tick_ms"],
         "solvers_on_recorded_qps": solvers,
