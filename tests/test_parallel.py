@@ -60,3 +60,23 @@ def test_training_workers_as_ray_actors_survive_a_dead_actor(cluster):
         assert len(env.timing_summary()) == 2
     finally:
         env.close()
+
+
+def test_one_thread_limits_torch_and_every_blas_library():
+    """A worker's thread pools after ``one_thread``: torch and each BLAS library that numpy and SciPy
+    loaded run one thread (run in a child process, so this process keeps its own pools)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import json, scipy.linalg, numpy, torch\n"
+        "from threadpoolctl import threadpool_info\n"
+        "from resloco.parallel import one_thread\n"
+        "one_thread()\n"
+        "blas = [p['num_threads'] for p in threadpool_info() if p['user_api'] == 'blas']\n"
+        "print(json.dumps({'torch': torch.get_num_threads(), 'blas': blas}))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    got = __import__("json").loads(out.strip().splitlines()[-1])
+    assert got["torch"] == 1
+    assert len(got["blas"]) >= 1 and all(n == 1 for n in got["blas"]), got
