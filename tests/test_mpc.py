@@ -126,6 +126,24 @@ def test_solvers_agree(solver):
     np.testing.assert_allclose(u_other, u_daqp, atol=0.05)
 
 
+def test_osqp_prints_nothing_on_a_solve_without_active_constraints():
+    """osqp 1.x writes a line to C stdout on such a solve whatever ``verbose`` says; the adapter silences
+    it (a user's bench or run would otherwise print one line per QP). Checked in a subprocess, whose C
+    buffers are flushed at exit."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np; from resloco.control import qp\n"
+        "x, ok, _ = qp.solve('osqp', 2 * np.eye(3), -np.ones(3), np.ones((1, 3)), -10 * np.ones(3),"
+        " 10 * np.ones(3), np.array([-100.0]), np.array([100.0]))\n"
+        "assert ok and np.allclose(x, 0.5, atol=1e-4), x\n"
+        "print('done')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout == "done\n", out.stdout
+
+
 def test_bad_config_rejected():
     with pytest.raises(ValueError, match="cvxopt"):
         MPCConfig(solver="cvxopt")

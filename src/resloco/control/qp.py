@@ -8,6 +8,11 @@ upper or lower side of an initially active constraint).
 
 from __future__ import annotations
 
+import ctypes
+import os
+import sys
+from contextlib import contextmanager
+
 import numpy as np
 
 SOLVERS = ("daqp", "proxsuite", "osqp")
@@ -64,6 +69,25 @@ def solve_proxsuite(H, f, A, lb, ub, lA, uA, warm=None):
     return np.asarray(res.x), ok, None
 
 
+@contextmanager
+def _c_stdout_silenced():
+    """File descriptor 1 points at /dev/null inside the block, C library buffers flushed before it is
+    restored. osqp 1.x prints "Polishing not needed" on every solve that ends with no active constraint,
+    whatever its ``verbose`` setting (osqp/osqp#785); a comparison over hundreds of QPs would print as
+    many lines. Process-wide: another thread's output in the block is dropped too."""
+    sys.stdout.flush()
+    libc = ctypes.CDLL(None)
+    saved, devnull = os.dup(1), os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        libc.fflush(None)
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
 def solve_osqp(H, f, A, lb, ub, lA, uA, warm=None):
     import osqp
     import scipy.sparse as sp
@@ -75,7 +99,8 @@ def solve_osqp(H, f, A, lb, ub, lA, uA, warm=None):
     prob = osqp.OSQP()
     prob.setup(sp.csc_matrix(np.triu(H)), f, C, lo, hi, verbose=False, eps_abs=1e-5, eps_rel=1e-5,
                polishing=True)
-    res = prob.solve(raise_error=False)
+    with _c_stdout_silenced():
+        res = prob.solve(raise_error=False)
     ok = res.info.status_val in (1, 2)
     return np.asarray(res.x), ok, None
 
