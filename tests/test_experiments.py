@@ -375,6 +375,32 @@ def test_learning_curves_are_averaged_over_seeds_and_timed_to_90_percent(tmp_pat
         learning_experiment(str(tmp_path / "out2"), root=str(tmp_path / "none"), verbose=False)
 
 
+def test_a_seed_still_in_training_is_left_out_while_its_variant_has_a_finished_one(tmp_path):
+    """fpos-phase seed 1 at 30 of 100 iterations would cut seed 0's curve to 30 iterations: it is left out
+    and listed; phase, whose only seed is in training, is still shown."""
+    import json
+
+    from resloco.experiments.learning import find_runs, learning_experiment
+    from resloco.learn.curves import write_curve
+
+    for variant, seed, done in (("fpos-phase", 0, 100), ("fpos-phase", 1, 30), ("phase", 0, 40)):
+        run = tmp_path / "runs" / variant / f"seed{seed}"
+        run.mkdir(parents=True)
+        write_curve(str(run / "curve.csv"), [{"iteration": i, "policy_steps": (i + 1) * 1000,
+                                              "tracking_reward": 0.5, "level": 1.0} for i in range(done)])
+        (run / "config.json").write_text(json.dumps({"train": {"iterations": 100}}))
+    pending: dict = {}
+    runs = find_runs(str(tmp_path / "runs"), in_training=pending)
+    assert runs == {"fpos-phase": [str(tmp_path / "runs" / "fpos-phase" / "seed0")],
+                    "phase": [str(tmp_path / "runs" / "phase" / "seed0")]}
+    assert pending == {str(tmp_path / "runs" / "fpos-phase" / "seed1"): (30, 100)}
+    res = learning_experiment(str(tmp_path / "out"), root=str(tmp_path / "runs"), verbose=False)
+    assert res["fpos-phase"]["seeds"] == 1 and res["fpos-phase"]["steps"][-1] == 100_000
+    assert res["phase"]["steps"][-1] == 40_000
+    md = (tmp_path / "out" / "learning.md").read_text()
+    assert "`fpos-phase/seed1` (30/100 iterations)" in md
+
+
 def test_learning_quick_mode_trains_and_writes_its_table(tmp_path):
     from resloco.cli import main
 

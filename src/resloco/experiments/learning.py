@@ -12,7 +12,8 @@ train``) give, against environment steps:
   ranges from level 0.2 to 1 while the policy falls rarely, so this reward starts on easier tasks and
   falls as they harden; the level's curve and the steps until it reached 1 sit beside it.
 
-Seeds are put on common step grids (up to the shortest seed); the figure shows the mean over seeds and
+Seeds are put on common step grids (up to the shortest seed; a seed still short of its budget is left out
+while its variant has a finished one, and listed); the figure shows the mean over seeds and
 the range. The table gives the final values and the steps to 90 % of each (the first grid step where the
 mean reaches it).
 
@@ -23,6 +24,7 @@ into the output folder and runs the same analysis (a check that the protocol run
 
 from __future__ import annotations
 
+import json
 import os
 
 import numpy as np
@@ -35,8 +37,24 @@ SMOOTH = 10
 """Iterations of the moving average on each seed's tracking reward."""
 
 
-def find_runs(root: str, variants=LEARNING_VARIANTS) -> dict[str, list[str]]:
-    """Run folders ``root/VARIANT/seed*`` that hold a curve, per variant (variants without any left out)."""
+def run_progress(run: str) -> tuple[int, int | None]:
+    """(iterations in the run's curve, the iterations its ``config.json`` asks for; None without one)."""
+    rows = read_curve(os.path.join(run, "curve.csv"))
+    done = max((int(r["iteration"]) + 1 for r in rows), default=0)
+    path = os.path.join(run, "config.json")
+    if not os.path.exists(path):
+        return done, None
+    with open(path) as f:
+        budget = json.load(f).get("train", {}).get("iterations")
+    return done, (int(budget) if budget is not None else None)
+
+
+def find_runs(root: str, variants=LEARNING_VARIANTS, in_training: dict | None = None) -> dict[str, list[str]]:
+    """Run folders ``root/VARIANT/seed*`` that hold a curve, per variant (variants without any left out).
+
+    A run still short of its budget is left out when the variant has a finished one, so that a seed in
+    training does not cut the others' curves short (the means are taken up to the shortest seed); it is
+    recorded in ``in_training`` (run -> (iterations done, budget)) when that dict is given."""
     out = {}
     for v in variants:
         d = os.path.join(root, v)
@@ -44,6 +62,12 @@ def find_runs(root: str, variants=LEARNING_VARIANTS) -> dict[str, list[str]]:
             continue
         runs = sorted(os.path.join(d, s) for s in os.listdir(d)
                       if s.startswith("seed") and os.path.exists(os.path.join(d, s, "curve.csv")))
+        progress = {r: run_progress(r) for r in runs}
+        finished = [r for r in runs if progress[r][1] is None or progress[r][0] >= progress[r][1]]
+        if finished and len(finished) < len(runs):
+            if in_training is not None:
+                in_training.update({r: progress[r] for r in runs if r not in finished})
+            runs = finished
         if runs:
             out[v] = runs
     return out
@@ -138,13 +162,16 @@ def learning_experiment(out: str = "runs/learning", root: str = "checkpoints/lea
     if quick:
         root = os.path.join(out, "quick_runs")
         _quick_trainings(root, variants)
-    runs = find_runs(root, variants)
+    in_training: dict = {}
+    runs = find_runs(root, variants, in_training)
     if not runs:
         raise ValueError(f"no training runs under {root!r} (expected {root}/VARIANT/seedK/curve.csv for "
                          f"VARIANT in {', '.join(variants)})")
     res = {v: variant_curves(r) for v, r in runs.items()}
-    write_json(os.path.join(out, "learning.json"), {"root": root, "variants": res, "smooth": SMOOTH})
-    write_report(os.path.join(out, "learning.md"), _learning_md(res, root), verbose)
+    pending = {r: {"iterations": d, "budget": b} for r, (d, b) in in_training.items()}
+    write_json(os.path.join(out, "learning.json"), {"root": root, "variants": res, "smooth": SMOOTH,
+                                                    "in_training": pending})
+    write_report(os.path.join(out, "learning.md"), _learning_md(res, root, in_training), verbose)
     _plot(res, os.path.join(out, "fig7.png"))
     return res
 
@@ -167,7 +194,7 @@ def _fmt_steps(s: float | None) -> str:
     return "-" if s is None else f"{s / 1e6:.2f} M"
 
 
-def _learning_md(res: dict, root: str) -> str:
+def _learning_md(res: dict, root: str, in_training: dict | None = None) -> str:
     lines = [f"Learning efficiency (Fig. 7) from the training runs under `{root}`, mean over seeds and the "
              "range at the last step every seed reached.", "",
              "- **Validation** (the fair comparison): the deterministic policy on the same 100 episodes (seed "
@@ -193,6 +220,10 @@ def _learning_md(res: dict, root: str) -> str:
         lines.append(f"| {v} | {r['seeds']} | {_fmt_steps(r['steps'][-1])} | {vcell} | {v90} | {rms} | "
                      f"{r['final']:.3f} ({r['final_low']:.3f}-{r['final_high']:.3f}) | "
                      f"{_fmt_steps(r['steps_to_90'])} | {lvl} |")
+    if in_training:
+        runs = ", ".join(f"`{os.path.relpath(r, root)}` ({d}/{b} iterations)"
+                         for r, (d, b) in sorted(in_training.items()))
+        lines += ["", f"Left out while still in training (their variants' finished seeds are shown): {runs}."]
     return "\n".join(lines) + "\n"
 
 
