@@ -237,7 +237,7 @@ def _plot(res: dict, path: str) -> None:
     (a_val, a_err), (a_rew, a_lvl) = axs
     for v, r in res.items():
         x = np.array(r["steps"]) / 1e6
-        (line,) = a_rew.plot(x, r["mean"], label=f"{v} ({r['seeds']} seeds)")
+        (line,) = a_rew.plot(x, r["mean"], label=f"{v} ({r['seeds']} seed{'' if r['seeds'] == 1 else 's'})")
         c = line.get_color()
         a_rew.fill_between(x, r["low"], r["high"], color=c, alpha=0.2, lw=0)
         a_lvl.plot(x, r["level_mean"], color=c)
