@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Every table and figure in the README, with fixed seeds (about 110 min on 2 cores, without training).
+# Every table and figure in the README, with fixed seeds (about 115 min on 2 cores, without training).
 # Training itself is documented in checkpoints/README.md (hours; resumable).
 set -euo pipefail
 cd "$(dirname "$0")/.."
