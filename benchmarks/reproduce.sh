@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Every table and figure in the README, with fixed seeds (about 115 min on 2 cores, without training).
+# Every table and figure in the README, with fixed seeds (about 120 min on 2 cores, without training).
 # Training itself is documented in checkpoints/README.md (hours; resumable).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -17,7 +17,7 @@ resloco experiment rd-compare --against window --estimator ground-truth --out re
 # runs of checkpoints/learning out until all of them are trained (then: every row, from those runs)
 resloco experiment ablation --controllers vanilla-mpc,res-dyn,resdyn-window,res-const,res-all --runs '' --out results/ablation
 # Table III's learned rows, each paired against res-all, from the runs of checkpoints/learning
-# (seed 0 of each; res-all's seed 1 beside it)
+# (seed 0 of each; the second seeds of res-all and fpos-phase beside them)
 resloco experiment ablation --controllers res-all,fpos-phase,phase --jobs 1 --out results/ablation_learned_seed0
 resloco experiment ablation --controllers res-all,fpos-phase-dynRL --out results/ablation_dynrl_seed0
 resloco experiment ablation --controllers res-all,jpos-dynRL --jobs 2 --out results/ablation_jposdynrl_seed0
@@ -25,6 +25,9 @@ resloco experiment ablation --controllers res-all,baseline-RL --jobs 2 --out res
 resloco experiment ablation --controllers res-all --run-seed 1 --jobs 2 --out results/ablation_resall_seed1
 python benchmarks/paired_runs.py results/ablation_baselinerl_seed0 results/ablation_resall_seed1 res-all \
   > results/ablation_resall_seeds_paired.md
+resloco experiment ablation --controllers res-all,fpos-phase --run-seed 1 --jobs 2 --out results/ablation_fposphase_seed1
+python benchmarks/paired_runs.py results/ablation_learned_seed0 results/ablation_fposphase_seed1 fpos-phase \
+  > results/ablation_fposphase_seeds_paired.md
 resloco experiment weights --controllers vanilla-mpc,res-all --out results/weights
 resloco experiment ood --out results/ood
 # Fig. 7 from the learned variants' training runs, once they exist (checkpoints/README.md)
