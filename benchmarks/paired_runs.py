@@ -35,7 +35,7 @@ def main(argv: list[str]) -> int:
         if k not in cb or name not in ca[k]["stats"] or name not in cb[k]["stats"]:
             raise SystemExit(f"error: cell M_p = {k}M with {name!r} is not in both runs")
         sa, sb = ca[k]["stats"][name], cb[k]["stats"][name]
-        if len(sa["episodes"]) != len(cb[k]["stats"][name]["episodes"]):
+        if len(sa["episodes"]) != len(sb["episodes"]):
             raise SystemExit(f"error: the runs have different episode counts at M_p = {k}M")
         p = paired_against({"A": sa, "B": sb}, "B")["A"]
         print(f"| {k}M | {100 * sa['success_rate']:.0f} % | {100 * sb['success_rate']:.0f} % | "
