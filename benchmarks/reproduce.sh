@@ -5,6 +5,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 ROB=vanilla-mpc,res-dyn,res-const,res-all,res-dyn:learned,res-dyn:learned:kf,res-all:learned:kf
+TABLE3_RUNS=results/ablation,results/ablation_learned_seed0,results/ablation_dynrl_seed0,results/ablation_jposdynrl_seed0
+TABLE3_RUNS=$TABLE3_RUNS,results/ablation_baselinerl_seed0,results/ablation_resall_seed1,results/ablation_fposphase_seed1
 resloco experiment nominal --out results/nominal
 python benchmarks/kf_bias.py > results/kf_bias.md
 python benchmarks/kf_bias.py --no-rolling > results/kf_bias_no_rolling.md
@@ -16,18 +18,15 @@ resloco experiment rd-compare --against window --estimator ground-truth --out re
 # Table III with the shipped π_RF (trained on Table I) as res-all; --runs '' keeps the Table III-preset
 # runs of checkpoints/learning out until all of them are trained (then: every row, from those runs)
 resloco experiment ablation --controllers vanilla-mpc,res-dyn,resdyn-window,res-const,res-all --runs '' --out results/ablation
-# Table III's learned rows, each paired against res-all, from the runs of checkpoints/learning
-# (seed 0 of each; the second seeds of res-all and fpos-phase beside them)
+# Table III's learned rows, each paired against res-all of the same training seed, from the runs of
+# checkpoints/learning; then every row over both training seeds in one table (results/table3)
 resloco experiment ablation --controllers res-all,fpos-phase,phase --jobs 1 --out results/ablation_learned_seed0
 resloco experiment ablation --controllers res-all,fpos-phase-dynRL --out results/ablation_dynrl_seed0
 resloco experiment ablation --controllers res-all,jpos-dynRL --jobs 2 --out results/ablation_jposdynrl_seed0
 resloco experiment ablation --controllers res-all,baseline-RL --jobs 2 --out results/ablation_baselinerl_seed0
 resloco experiment ablation --controllers res-all --run-seed 1 --jobs 2 --out results/ablation_resall_seed1
-python benchmarks/paired_runs.py results/ablation_baselinerl_seed0 results/ablation_resall_seed1 res-all \
-  > results/ablation_resall_seeds_paired.md
 resloco experiment ablation --controllers res-all,fpos-phase --run-seed 1 --jobs 2 --out results/ablation_fposphase_seed1
-python benchmarks/paired_runs.py results/ablation_learned_seed0 results/ablation_fposphase_seed1 fpos-phase \
-  > results/ablation_fposphase_seeds_paired.md
+resloco experiment ablation --merge "$TABLE3_RUNS" --out results/table3
 resloco experiment weights --controllers vanilla-mpc,res-all --out results/weights
 resloco experiment ood --out results/ood
 # Fig. 7 from the learned variants' training runs, once they exist (checkpoints/README.md)

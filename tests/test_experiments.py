@@ -218,6 +218,64 @@ def test_ablation_takes_each_learned_row_from_its_table3_run(tmp_path, monkeypat
     assert seen == [("phase", pol["phase"]), ("res-all", pol["res-all"]), ("vanilla-mpc", "common.pt")]
 
 
+def _fake_ablation(folder, rows: dict, policies: dict, episodes: int = 4) -> None:
+    """An ablation.json with the given per-controller success lists (the same in every cell)."""
+    import numpy as np
+
+    from resloco.experiments.evaluate import variant_stats
+    from resloco.files import write_json
+
+    def stats(ok):
+        return variant_stats([{"success": bool(o), "success_strict": bool(o) and i % 2 == 0,
+                               "rms_vel_error": 0.2 + 0.01 * i} for i, o in enumerate(ok)], np.ones(len(ok)))
+
+    cells = {k: {"payload_kg": 1.0, "stats": {c: stats(ok) for c, ok in rows.items()}} for k in ("1.75", "2")}
+    write_json(str(folder / "ablation.json"),
+               {"cells": cells, "episodes": episodes, "seed": 3000, "policies": policies})
+
+
+def test_ablation_merge_pairs_each_training_seed_with_res_all_of_the_same_seed(tmp_path):
+    import json
+
+    from resloco.cli import main
+
+    runs = "checkpoints/learning"
+    p = {f"{n}{s}": f"{runs}/{n}/seed{s}/checkpoint.pt" for n in ("res-all", "phase") for s in (0, 1)}
+    a, b, c, d = (tmp_path / x for x in "abcd")
+    for f in (a, b, c, d):
+        f.mkdir()
+    _fake_ablation(a, {"vanilla-mpc": [0, 0, 0, 1], "res-all": [1, 1, 1, 1]}, {"res-all": None})  # shipped res-all
+    _fake_ablation(b, {"res-all": [1, 1, 1, 0], "phase": [1, 0, 0, 0]},
+                   {"res-all": p["res-all0"], "phase": p["phase0"]})
+    _fake_ablation(c, {"res-all": [1, 1, 0, 0], "phase": [0, 1, 1, 1]},
+                   {"res-all": p["res-all1"], "phase": p["phase1"]})
+    # res-all seed 0 again, one episode flipped: a copy, not a third seed
+    _fake_ablation(d, {"res-all": [1, 1, 1, 1]}, {"res-all": p["res-all0"]})
+    out = tmp_path / "m"
+    assert main(["experiment", "ablation", "--merge", ",".join(map(str, (a, b, c, d))), "--out", str(out)]) == 0
+    r = json.loads((out / "ablation_seeds.json").read_text())
+    rows = r["rows"]
+    assert list(rows) == ["res-all", "phase", "vanilla-mpc"]  # the paper's row order
+    assert rows["res-all"]["seeds"] == rows["phase"]["seeds"] == [0, 1] and rows["vanilla-mpc"]["seeds"] == [None]
+    cell = rows["phase"]["cells"]["2"]
+    assert cell["success_rate"] == pytest.approx((0.25 + 0.75) / 2)
+    assert cell["per_seed"]["0"]["success_rate"] == 0.25 and cell["per_seed"]["1"]["success_rate"] == 0.75
+    # seed 0 against res-all seed 0 of its own run (b), seed 1 against res-all seed 1
+    assert (cell["paired_vs_res_all"]["0/0"]["only_this"], cell["paired_vs_res_all"]["0/0"]["only_first"]) == (0, 2)
+    assert (cell["paired_vs_res_all"]["1/1"]["only_this"], cell["paired_vs_res_all"]["1/1"]["only_first"]) == (2, 1)
+    # a model-based row is paired against every res-all seed
+    assert set(rows["vanilla-mpc"]["cells"]["2"]["paired_vs_res_all"]) == {"-/0", "-/1"}
+    across = cell["paired_across_seeds"]["0/1"]
+    assert (across["only_this"], across["only_first"]) == (1, 3)
+    assert r["flips"] == {"res-all seed 0": 1} and len(r["left_out"]) == 1 and "shipped" in r["left_out"][0]
+    assert r["ordering"]["2"]["highest_success"] == ["res-all"]
+    md = (out / "table3.md").read_text()
+    assert "| phase | 0, 1 |" in md and "[25, 75]" in md and "0.277 (39%)" in md
+    # runs on other episodes are refused, in one line
+    _fake_ablation(d, {"res-all": [1, 1]}, {"res-all": p["res-all0"]}, episodes=2)
+    assert main(["experiment", "ablation", "--merge", f"{b},{d}", "--out", str(out)]) == 2
+
+
 def test_ablation_and_weights_quick_modes_write_their_tables(tmp_path):
     import json
 

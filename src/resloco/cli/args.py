@@ -145,6 +145,9 @@ class Experiment:
     it exists, else its shipped checkpoint ("" for the shipped ones only)."""
     run_seed: int = 0
     """ablation: the K of RUNS/NAME/seedK."""
+    merge: str | None = None
+    """ablation: comma-separated folders of finished ablation runs on the same episodes, merged into one
+    Table III over the training seeds they hold (mean and each seed; pairs within a seed); runs nothing."""
     jobs: int = 2
     """ablation, weights, ood: processes."""
     ray: str | None = None

@@ -110,6 +110,10 @@ def cmd_experiment(a) -> int:
         if n < 1:
             raise ValueError(f"--episodes {n} must be >= 1")
         factors_experiment(out, controllers=tuple(names), n=n, policy=a.policy)
+    elif a.name == "ablation" and a.merge is not None:
+        from resloco.experiments.ablation_seeds import merge_ablation
+
+        merge_ablation([f for f in a.merge.split(",") if f], a.out or "runs/ablation_seeds")
     elif a.name in ("ablation", "weights"):
         from resloco.experiments import ablation as ab
 
