@@ -36,7 +36,8 @@ NUM_E2E_OBS = 93
 
 @dataclass(frozen=True)
 class EndToEndConfig:
-    """The joint-space interface of baseline-RL (legged_gym's Go1 defaults for the gains and the scale)."""
+    """The joint-space interface of baseline-RL (legged_gym's A1 values for the gains and the scale; it has
+    no Go1 task)."""
 
     kp: float = 20.0
     """Joint stiffness (N m/rad) of the PD that tracks the policy's targets."""
@@ -45,7 +46,7 @@ class EndToEndConfig:
     action_scale: float = 0.25
     """Joint-target offset from the standing pose per unit action (rad)."""
     policy_period: float = 0.02
-    """Seconds between two policy actions: 50 Hz, legged_gym's rate for its Go1 and A1 (its targets held
+    """Seconds between two policy actions: 50 Hz, legged_gym's rate for its A1 (its targets held
     over four 5 ms steps). The PD still ticks at 1 kHz; the episode runner and the training env step the
     policy at this period (``EndToEndController.cfg.mpc_period``)."""
     action_clip: float = 4.0

@@ -19,8 +19,9 @@ from resloco.sim.randomize import DISTURBANCES, Disturbances, RandomizationRange
 class EndToEndRewards:
     """baseline-RL's shaping terms, beside the tracking kernels, staying alive, the torque term and the
     failure reward it shares with the residual variants (``ResidualFootstepEnv._shaping_e2e``). Per
-    second, like those: each tick earns 0.01 s of them. The weights are legged_gym's for its Go1/A1
-    flat-ground task where it has the term."""
+    second, like those: each tick earns 0.01 s of them. The vertical-velocity, roll/pitch-rate,
+    action-rate, collision (shin) and air-time weights are legged_gym's base-config values (the ones its
+    A1 task keeps); the tilt term is ours (legged_gym's base config weighs orientation 0)."""
 
     c_vz: float = -2.0
     """Weight of the squared vertical trunk velocity ((m/s)²)."""
