@@ -25,7 +25,7 @@ from resloco.experiments.ablation import PAPER_TABLE_III, TABLE_III_ROWS
 from resloco.experiments.evaluate import paired_against, parse_variant
 from resloco.files import write_json, write_report
 
-_SEED_DIR = re.compile(r"(?:^|/)seed(\d+)/[^/]+$")
+_SEED_DIR = re.compile(r"(?:^|/)([^/]+)/seed(\d+)/[^/]+$")
 
 
 def training_seed(name: str, policy: str | None) -> int | None:
@@ -34,8 +34,7 @@ def training_seed(name: str, policy: str | None) -> int | None:
     if parse_variant(name)[0] not in ("res-all",) + LEARNED_BASELINES:
         return None
     m = _SEED_DIR.search((policy or "").replace(os.sep, "/"))
-    parent = os.path.basename(os.path.dirname(os.path.dirname(policy))) if policy else ""
-    return int(m.group(1)) if m and parent == parse_variant(name)[0] else -1
+    return int(m.group(2)) if m and m.group(1) == parse_variant(name)[0] else -1
 
 
 def _load(folder: str) -> dict:
@@ -67,10 +66,7 @@ def merge_ablation(folders, out: str = "runs/ablation_seeds", verbose: bool = Tr
         if list(d["cells"]) != list(ref["cells"]):
             raise ValueError(f"--merge: {f} has cells {list(d['cells'])}, {ref_folder} has {list(ref['cells'])}")
     cells = list(ref["cells"])
-    # (controller, seed) -> (folder, {cell: stats}); the first run that has it
-    found: dict[tuple[str, int | None], tuple[str, dict]] = {}
-    every: dict[tuple[str, int | None, str], dict] = {}  # (controller, seed, folder) -> {cell: stats}
-    flips: dict[tuple[str, int | None], int] = {}
+    every: dict[tuple[str, int | None, str], dict] = {}  # (controller, seed, folder) -> {cell: stats}, run order
     left_out: list[str] = []
     for f, d in runs:
         policies = d.get("policies") or {}
@@ -79,13 +75,15 @@ def merge_ablation(folders, out: str = "runs/ablation_seeds", verbose: bool = Tr
             if s == -1:
                 left_out.append(f"{c} in `{f}` (policy `{policies.get(c) or 'shipped'}`)")
                 continue
-            stats = {k: d["cells"][k]["stats"][c] for k in cells}
-            every[(c, s, f)] = stats
-            if (c, s) in found:
-                first = found[(c, s)][1]
-                flips[(c, s)] = max(flips.get((c, s), 0), max(_flips(first[k], stats[k]) for k in cells))
-            else:
-                found[(c, s)] = (f, stats)
+            every[(c, s, f)] = {k: d["cells"][k]["stats"][c] for k in cells}
+    found: dict[tuple[str, int | None], tuple[str, dict]] = {}  # (controller, seed) -> the first run's
+    flips: dict[tuple[str, int | None], int] = {}
+    for (c, s, f), stats in every.items():
+        if (c, s) not in found:
+            found[(c, s)] = (f, stats)
+        else:
+            first = found[(c, s)][1]
+            flips[(c, s)] = max(flips.get((c, s), 0), max(_flips(first[k], stats[k]) for k in cells))
     if not any(c == "res-all" for c, _ in found):
         raise ValueError("--merge: none of the runs has res-all from a Table III-preset run (RUNS/res-all/seedK)")
     names = [c for c in TABLE_III_ROWS if any(n == c for n, _ in found)]
@@ -149,6 +147,16 @@ def _p(v: float) -> str:
     return "< 0.001" if v < 0.001 else f"{v:.3f}"
 
 
+def _pair_md(key: str, p: dict) -> str:
+    return (f"{key}: {p['only_this']} / {p['only_first']}, p {_p(p['p_sign_test'])}; "
+            f"{p['only_this_strict']} / {p['only_first_strict']}, p {_p(p['p_sign_test_strict'])}")
+
+
+def _each_seed(per: list[dict], key: str) -> str:
+    """" [a, b]": each seed's rate, where there are several."""
+    return (" [" + ", ".join(_pct(v[key]) for v in per) + "]") if len(per) > 1 else ""
+
+
 def _merged_md(r: dict) -> str:
     cells, rows = r["cells"], r["rows"]
     lines = [f"Table III over training seeds, merged from {len(r['runs'])} runs of `resloco experiment ablation` "
@@ -164,10 +172,9 @@ def _merged_md(r: dict) -> str:
             x = row["cells"][k]
             e = x["rms_vel_error_success_mean"]
             per = list(x["per_seed"].values())
-            each = (" [" + ", ".join(_pct(v["success_rate"]) for v in per) + "]") if len(per) > 1 else ""
-            each_s = (" [" + ", ".join(_pct(v["success_rate_strict"]) for v in per) + "]") if len(per) > 1 else ""
-            md.append(f"{'-' if e is None else f'{e:.3f}'} ({_pct(x['success_rate'])} %{each}; "
-                      f"strict {_pct(x['success_rate_strict'])} %{each_s})")
+            md.append(f"{'-' if e is None else f'{e:.3f}'} ({_pct(x['success_rate'])} %"
+                      f"{_each_seed(per, 'success_rate')}; strict {_pct(x['success_rate_strict'])} %"
+                      f"{_each_seed(per, 'success_rate_strict')})")
         lines.append(f"| {c} | {seeds} | " + " | ".join(md) + " | "
                      + " / ".join(PAPER_TABLE_III.get(c, ("-",) * 3)) + " |")
     lines += ["", "Paired against res-all on the same episodes, within a training seed (row seed / res-all seed: "
@@ -177,12 +184,8 @@ def _merged_md(r: dict) -> str:
     for c, row in rows.items():
         if c == "res-all":
             continue
-        md = []
-        for k in cells:
-            parts = [f"{key}: {p['only_this']} / {p['only_first']}, p {_p(p['p_sign_test'])}; "
-                     f"{p['only_this_strict']} / {p['only_first_strict']}, p {_p(p['p_sign_test_strict'])}"
-                     for key, p in row["cells"][k]["paired_vs_res_all"].items()]
-            md.append("<br>".join(parts) or "-")
+        md = ["<br>".join(_pair_md(key, p) for key, p in row["cells"][k]["paired_vs_res_all"].items()) or "-"
+              for k in cells]
         lines.append(f"| {c} | " + " | ".join(md) + " |")
     across = [(c, row) for c, row in rows.items() if any(row["cells"][k]["paired_across_seeds"] for k in cells)]
     if across:
@@ -190,9 +193,8 @@ def _merged_md(r: dict) -> str:
                   "only B survived, p; strict after the semicolon).", "",
                   "| controller | " + " | ".join(f"{k}M" for k in cells) + " |", "| --- " * (1 + len(cells)) + "|"]
         for c, row in across:
-            md = ["<br>".join(f"{key}: {p['only_this']} / {p['only_first']}, p {_p(p['p_sign_test'])}; "
-                              f"{p['only_this_strict']} / {p['only_first_strict']}, p {_p(p['p_sign_test_strict'])}"
-                              for key, p in row["cells"][k]["paired_across_seeds"].items()) for k in cells]
+            md = ["<br>".join(_pair_md(key, p) for key, p in row["cells"][k]["paired_across_seeds"].items())
+                  for k in cells]
             lines.append(f"| {c} | " + " | ".join(md) + " |")
     lines += ["", "Highest mean success / lowest mean RMS error per cell: " + "; ".join(
         f"{k}M {', '.join(o['highest_success'])} / {o['lowest_rms'] or '-'}" for k, o in r["ordering"].items()) + "."]
