@@ -15,7 +15,7 @@ from resloco.residual.variants import VARIANTS, apply_action
 from resloco.robots import go1
 from resloco.sim.batch import BatchSim
 from resloco.sim.randomize import RandomizationRanges
-from resloco.sim.world import WorldConfig
+from resloco.sim.world import CONTACT_TRUNK, WorldConfig
 
 FLAT = RandomizationRanges(terrain_kinds=("flat",), terrain_probs=(1.0,))
 
@@ -144,3 +144,40 @@ def test_estimator_learns_the_velocity_and_is_not_trained_by_the_policy_loss():
     out.sum().backward()
     assert all(p.grad is None for p in m.estimator.parameters())  # the policy's loss does not reach it
     assert m.mlp[0].weight.grad is not None
+
+
+def test_the_collapse_rule_ends_an_episode_later_than_the_fall_rule_and_only_on_a_collapse():
+    """A Go1 without torque on flat ground sinks onto its thighs (trunk origin 0.08 m, trunk off the
+    ground). The fall rule ends it once the trunk is below 0.15 m or a thigh touches; the collapse rule
+    (baseline-RL's training option) only below 0.10 m, counting the thigh contact before that as a shin
+    contact; it never ends an episode the fall rule would not. Dropped upside down, the trunk's contact
+    ends it under both. The training env accepts the collapse rule for baseline-RL only."""
+    sim = BatchSim([WorldConfig()])
+    sim.reset()
+    rpy = np.zeros((1, 3))
+    only_fall = limb_as_shin = 0
+    first = {}
+    for k in range(1000):
+        sim.step(np.zeros((1, 12)))
+        p = sim.qpos[:, :3]
+        fall, _ = sim.fallen(p, rpy)
+        coll, shin = sim.fallen(p, rpy, "collapse")
+        assert not (coll[0] and not fall[0])
+        only_fall += bool(fall[0] and not coll[0])
+        limb_as_shin += bool(shin[0] and not coll[0] and sim.bad_contact()[0][0])
+        for name, v in (("fall", fall[0]), ("collapse", coll[0])):
+            if v and name not in first:
+                first[name] = (k, float(p[0, 2]))
+    assert first["fall"][0] < first["collapse"][0] and only_fall > 0 and limb_as_shin > 0
+    assert first["fall"][1] < 0.15 + 0.01 and first["collapse"][1] < go1.NOMINAL_HEIGHT / 3.0
+    assert 0.06 < sim.qpos[0, 2] < 0.10 and not sim.contact_flags()[0] & CONTACT_TRUNK  # at rest on the thighs
+    sim.reset(rpy=np.array([[3.0, 0.0, 0.0]]), dz=np.array([0.6]))
+    for _ in range(800):
+        sim.step(np.zeros((1, 12)))
+    p = sim.qpos[:, :3]
+    assert sim.contact_flags()[0] & CONTACT_TRUNK and sim.fallen(p, rpy, "collapse")[0][0] and sim.fallen(p, rpy)[0][0]
+    EnvConfig(variant="baseline-RL", failure="collapse")
+    with pytest.raises(ValueError, match="collapse for baseline-RL"):
+        EnvConfig(variant="res-all", failure="collapse")
+    with pytest.raises(ValueError, match="fall rule 'lying'"):
+        sim.fallen(p, rpy, "lying")

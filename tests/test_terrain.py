@@ -213,22 +213,24 @@ def test_world_without_visual_meshes_steps_identically():
 
 @pytest.mark.parametrize("kind", ["flat", "rough"])
 def test_bad_contact_matches_the_contact_list_by_body_name(kind):
-    """World.bad_contact (a geom-pair flag table) against the contact list read by body names: a trunk,
-    hip or thigh on the ground is a body contact, a calf a shin contact, a foot neither; robot-robot
-    contacts count for nothing. A robot dropped tilted and kicked by random torques makes all four
-    combinations."""
-    from resloco.sim.world import World, WorldConfig
+    """World.bad_contact and World.contact_flags (a geom-pair flag table) against the contact list read by
+    body names: a trunk, hip or thigh on the ground is a body contact, a calf a shin contact, the trunk
+    alone the trunk bit, a foot none; robot-robot contacts count for nothing. A robot dropped tilted and
+    kicked by random torques, then one dropped upside down, make all four (body, shin) combinations, and
+    body contacts with and without the trunk."""
+    from resloco.sim.world import CONTACT_TRUNK, World, WorldConfig
 
     w = World(WorldConfig(terrain=TerrainConfig(kind=kind, height=0.08) if kind != "flat" else TerrainConfig()))
     m, d = w.model, w.data
     names = [m.body(m.geom_bodyid[g]).name for g in range(m.ngeom)]
     rng = np.random.default_rng(1)
-    w.reset(rpy=(0.6, 0.3, 0.0))
     seen = set()
-    for _ in range(2500):
+    for k in range(2500):
+        if k % 1250 == 0:  # tilted, then upside down (the trunk on the ground)
+            w.reset(rpy=(0.6, 0.3, 0.0)) if k == 0 else w.reset(rpy=(3.0, 0.0, 0.0), dz=0.6)
         d.ctrl[:] = rng.normal(0.0, 8.0, 12)
         mujoco.mj_step(m, d)
-        body = shin = False
+        body = shin = trunk = False
         for c in range(d.ncon):
             g0, g1 = d.contact.geom[c]
             if (m.geom_bodyid[g0] == 0) == (m.geom_bodyid[g1] == 0):
@@ -236,6 +238,10 @@ def test_bad_contact_matches_the_contact_list_by_body_name(kind):
             other = names[g1] if m.geom_bodyid[g0] == 0 else names[g0]
             body |= other == "trunk" or other.endswith(("_hip", "_thigh"))
             shin |= other.endswith("_calf")
+            trunk |= other == "trunk"
         assert w.bad_contact() == (body, shin)
+        assert bool(w.contact_flags() & CONTACT_TRUNK) == trunk
         seen.add((body, shin))
+        seen.add(("trunk", trunk, body))
     assert {(True, False), (False, False), (True, True)} <= seen
+    assert {("trunk", True, True), ("trunk", False, True)} <= seen

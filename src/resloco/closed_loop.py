@@ -206,11 +206,11 @@ class ClosedLoop:
         self.timing["physics_s"] += t_sim
         return tau
 
-    def status(self, truth: RobotState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def status(self, truth: RobotState, rule: str = "fall") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(fallen, shin contact, left the terrain), each (N,) bool, for the true state ``truth``: the fall
-        test of :meth:`~resloco.sim.batch.BatchSim.fallen`, and a trunk within ``EXIT_MARGIN`` of a
-        heightfield's edge."""
-        fallen, shin = self.sim.fallen(truth.p_w, truth.rpy)
+        test of :meth:`~resloco.sim.batch.BatchSim.fallen` under ``rule``, and a trunk within
+        ``EXIT_MARGIN`` of a heightfield's edge."""
+        fallen, shin = self.sim.fallen(truth.p_w, truth.rpy, rule)
         edge = np.array([np.inf if w.cfg.terrain.is_flat else w.cfg.terrain.size - EXIT_MARGIN
                          for w in self.sim.worlds])
         off = np.abs(truth.p_w[:, :2]).max(axis=1) > edge

@@ -5,6 +5,7 @@ the command line is generated from them cheaply."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -83,6 +84,13 @@ class EnvConfig:
     price on moving the footholds off the heuristic when nothing calls for it (0: not in the reward)."""
     r_fail: float = -2.0
     """Reward of the step that ends in a failure (once, not scaled by the tick period)."""
+    failure: Literal["fall", "collapse"] = "fall"
+    """What ends an episode as a failure (:meth:`~resloco.sim.batch.BatchSim.fallen`): "fall", the
+    evaluation's fall rule (a trunk, hip or thigh on the ground, roll or pitch beyond 1 rad, or the trunk
+    below half its nominal height); "collapse", only the trunk on the ground, the same tilt or the trunk
+    below a third of its nominal height (near legged_gym's termination on base contact), for the
+    end-to-end baseline, whose joint PD alone holds the trunk at 0.21 m; a hip or thigh contact then
+    costs ``c_shin`` as a shin contact does. Validation and every evaluation keep the fall rule."""
     cmd_ramp: float = 1.0
     """Seconds over which a freshly sampled command ramps in from zero (a joystick, not a step), after
     the controller's settling time."""
@@ -142,6 +150,10 @@ class EnvConfig:
                                   ("stand_prob", 0.0 <= self.stand_prob <= 1.0, "0 to 1")):
             if not ok:
                 raise ValueError(f"env {name}={getattr(self, name)!r} is invalid; allowed: {allowed}")
+        if self.failure not in ("fall", "collapse") or (self.failure == "collapse"
+                                                        and not check_variant(self.variant).end_to_end):
+            raise ValueError(f"env failure={self.failure!r} is invalid for variant {self.variant}; allowed: fall, "
+                             "or collapse for baseline-RL")
         check_variant(self.variant)
         if self.dataset_dir is not None and check_variant(self.variant).rd != "analytic":
             raise ValueError(f"env dataset_dir records the analytic residual; variant {self.variant} has none")

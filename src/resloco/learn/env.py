@@ -251,7 +251,7 @@ class ResidualFootstepEnv(VecEnv):
             ep = ((self.cfg.seed % 1_000_000) * 10**6 + np.arange(N)) * 10**6 + self._episode_count
             self.dataset.add(o_rd[k], f_hat[k], ep[k], self.episode_length_buf.numpy()[k])
         self._f_prev = f_hat
-        failed, shin, out = self.loop.status(st)
+        failed, shin, out = self.loop.status(st, self.cfg.failure)
         self.episode_length_buf += 1
         timeout = (self.episode_length_buf.numpy() >= self.max_episode_length) | (out & ~failed)
         if self.e2e:

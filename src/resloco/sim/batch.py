@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 
 from resloco.robots import go1
-from resloco.sim.world import World, WorldConfig
+from resloco.sim.world import CONTACT_BODY, CONTACT_SHIN, CONTACT_TRUNK, World, WorldConfig
 
 
 class BatchSim:
@@ -82,19 +82,33 @@ class BatchSim:
 
     def bad_contact(self) -> tuple[np.ndarray, np.ndarray]:
         """(body, shin) ground contacts per world, each (N,) bool; see World.bad_contact."""
-        out = np.array([w.bad_contact() for w in self.worlds], dtype=bool).reshape(self.num_envs, 2)
-        return out[:, 0], out[:, 1]
+        f = self.contact_flags()
+        return (f & CONTACT_BODY) > 0, (f & CONTACT_SHIN) > 0
 
-    def fallen(self, p_w: np.ndarray, rpy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The fall test, (fallen, shin contact), each (N,) bool. Fallen: a trunk, hip or thigh geom on
-        the ground, |roll| or |pitch| > 1 rad, or the trunk origin (p_w (N, 3)) lower than half the
-        nominal height above the terrain under it; rpy (N, 3)."""
+    def contact_flags(self) -> np.ndarray:
+        """(N,) int: :meth:`World.contact_flags` of each world."""
+        return np.array([w.contact_flags() for w in self.worlds], dtype=np.int64).reshape(self.num_envs)
+
+    def fallen(self, p_w: np.ndarray, rpy: np.ndarray, rule: str = "fall") -> tuple[np.ndarray, np.ndarray]:
+        """The fall test, (fallen, shin contact), each (N,) bool; p_w (N, 3) and rpy (N, 3) the trunk's
+        position and attitude. ``rule`` "fall" (every evaluation's): a trunk, hip or thigh geom on the
+        ground, |roll| or |pitch| > 1 rad, or the trunk origin lower than half the nominal height above the
+        terrain under it. "collapse" (a training option of the end-to-end baseline, near legged_gym's
+        base-contact termination): a trunk geom on the ground, the same tilt, or the trunk origin lower than
+        a third of the nominal height (a Go1 without torque comes to rest on its thighs at 0.08 m, its trunk
+        off the ground); a hip or thigh on the ground then counts as a shin contact."""
+        f = self.contact_flags()
+        shin = (f & CONTACT_SHIN) > 0
+        if rule not in ("fall", "collapse"):
+            raise ValueError(f"fall rule {rule!r} is unknown; allowed: fall, collapse")
         ground = np.array([w.cfg.terrain.height_at_point(float(p[0]), float(p[1]))
                            for w, p in zip(self.worlds, p_w)])
-        low = p_w[:, 2] - ground < 0.5 * go1.NOMINAL_HEIGHT
         tilt = (np.abs(rpy[:, 0]) > 1.0) | (np.abs(rpy[:, 1]) > 1.0)
-        body, shin = self.bad_contact()
-        return low | tilt | body, shin
+        if rule == "collapse":
+            low = p_w[:, 2] - ground < go1.NOMINAL_HEIGHT / 3.0
+            return low | tilt | ((f & CONTACT_TRUNK) > 0), shin | ((f & CONTACT_BODY) > 0)
+        low = p_w[:, 2] - ground < 0.5 * go1.NOMINAL_HEIGHT
+        return low | tilt | ((f & CONTACT_BODY) > 0), shin
 
     def foot_contact_forces(self) -> np.ndarray:
         """Measured ground forces on the feet, world frame, (N, 4, 3) (:meth:`World.foot_contact_forces`)."""

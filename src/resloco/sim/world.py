@@ -23,6 +23,9 @@ MAX_FRICTION = 5.0
 """Largest ground friction coefficient accepted (Table I draws from [0.4, 1.0])."""
 MAX_PUSH_FORCE = 2000.0
 """Largest push magnitude accepted (N); the paper's pushes are 60 N, a Go1 weighs 125 N."""
+CONTACT_BODY, CONTACT_SHIN, CONTACT_TRUNK = 1, 2, 4
+"""Bits of :meth:`World.contact_flags`: a trunk, hip or thigh geom, a calf (shin) geom, a trunk geom on the
+ground."""
 
 
 @dataclass(frozen=True)
@@ -197,14 +200,17 @@ class World:
         self.ground_geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] == 0])
         calves = {m.body(f"{leg}_calf").id for leg in go1.LEG_ORDER}
         self.shin_geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] in calves])
-        # geom class for the contact tests: 0 ground, 1 foot, 2 shin (calf), 3 any other robot geom
-        c = np.full(m.ngeom, 3, dtype=np.int8)
+        # geom class for the contact tests: 0 ground, 1 foot, 2 shin (calf), 3 hip or thigh, 4 trunk
+        c = np.full(m.ngeom, 4, dtype=np.int8)
+        c[np.isin(m.geom_bodyid, [m.body(f"{leg}_{part}").id for leg in go1.LEG_ORDER
+                                  for part in ("hip", "thigh")])] = 3
         c[self.shin_geoms] = 2
         c[self.foot_geoms] = 1
         c[self.ground_geoms] = 0
-        # per geom pair, what its contact means: bit 0 a body (trunk, hip, thigh) on the ground, bit 1 a shin
+        # per geom pair, what its contact with the ground means (CONTACT_BODY, CONTACT_SHIN, CONTACT_TRUNK)
         other = np.where(c[:, None] == 0, c[None, :], np.where(c[None, :] == 0, c[:, None], 1))
-        self._pair_flags = ((other == 3) * 1 + (other == 2) * 2).astype(np.int8)
+        self._pair_flags = ((other >= 3) * CONTACT_BODY + (other == 2) * CONTACT_SHIN
+                            + (other == 4) * CONTACT_TRUNK).astype(np.int8)
         self._trunk_mass0 = float(m.body_mass[self.trunk_id])
         self._trunk_inertia0 = m.body_inertia[self.trunk_id].copy()
         self._trunk_ipos0 = m.body_ipos[self.trunk_id].copy() - np.asarray(cfg.com_offset)
@@ -323,12 +329,17 @@ class World:
         np.add.at(out, leg, np.where(on1[hits], 1.0, -1.0)[:, None] * fw)
         return out
 
-    def bad_contact(self) -> tuple[bool, bool]:
-        """(body, shin): whether a trunk / hip / thigh geom, and whether a calf (shin) geom, touches the
-        ground. Feet are allowed everywhere."""
+    def contact_flags(self) -> int:
+        """What of the robot touches the ground now, as bits: ``CONTACT_BODY`` a trunk, hip or thigh geom,
+        ``CONTACT_SHIN`` a calf (shin) geom, ``CONTACT_TRUNK`` a trunk geom. Feet are allowed everywhere."""
         d = self.data
         if d.ncon == 0:
-            return False, False
+            return 0
         g = d.contact.geom  # (ncon, 2)
-        f = int(np.bitwise_or.reduce(self._pair_flags[g[:, 0], g[:, 1]]))
-        return bool(f & 1), bool(f & 2)
+        return int(np.bitwise_or.reduce(self._pair_flags[g[:, 0], g[:, 1]]))
+
+    def bad_contact(self) -> tuple[bool, bool]:
+        """(body, shin): whether a trunk / hip / thigh geom, and whether a calf (shin) geom, touches the
+        ground (:meth:`contact_flags`)."""
+        f = self.contact_flags()
+        return bool(f & CONTACT_BODY), bool(f & CONTACT_SHIN)
