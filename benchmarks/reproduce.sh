@@ -7,7 +7,7 @@ export MUJOCO_GL=${MUJOCO_GL:-egl}
 ROB=vanilla-mpc,res-dyn,res-const,res-all,res-dyn:learned,res-dyn:learned:kf,res-all:learned:kf
 TABLE3_RUNS=results/ablation,results/ablation_learned_seed0,results/ablation_dynrl_seed0,results/ablation_jposdynrl_seed0
 TABLE3_RUNS=$TABLE3_RUNS,results/ablation_baselinerl_seed0,results/ablation_resall_seed1,results/ablation_fposphase_seed1
-TABLE3_RUNS=$TABLE3_RUNS,results/ablation_phase_seed1,results/ablation_dynrl_seed1
+TABLE3_RUNS=$TABLE3_RUNS,results/ablation_phase_seed1,results/ablation_dynrl_seed1,results/ablation_jposdynrl_seed1
 resloco experiment nominal --out results/nominal
 python benchmarks/kf_bias.py > results/kf_bias.md
 python benchmarks/kf_bias.py --no-rolling > results/kf_bias_no_rolling.md
@@ -29,6 +29,7 @@ resloco experiment ablation --controllers res-all --run-seed 1 --jobs 2 --out re
 resloco experiment ablation --controllers res-all,fpos-phase --run-seed 1 --jobs 2 --out results/ablation_fposphase_seed1
 resloco experiment ablation --controllers res-all,phase --run-seed 1 --jobs 2 --out results/ablation_phase_seed1
 resloco experiment ablation --controllers res-all,fpos-phase-dynRL --run-seed 1 --jobs 2 --out results/ablation_dynrl_seed1
+resloco experiment ablation --controllers res-all,jpos-dynRL --run-seed 1 --jobs 2 --out results/ablation_jposdynrl_seed1
 resloco experiment ablation --merge "$TABLE3_RUNS" --out results/table3
 resloco experiment weights --controllers vanilla-mpc,res-all --out results/weights
 resloco experiment ood --out results/ood
