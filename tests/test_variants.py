@@ -13,6 +13,7 @@ import torch
 from resloco.control.end_to_end import EndToEndConfig
 from resloco.control.state import RobotState
 from resloco.controllers import check_controller, make_controller
+from resloco.learn.curves import load_config, read_curve
 from resloco.learn.env import EnvConfig, ResidualFootstepEnv
 from resloco.learn.train import PPOConfig, TrainConfig, train
 from resloco.residual.variants import DYN_SCALE, JOINT_KP, JOINT_SCALE, VARIANTS, ActionSpace, apply_action
@@ -107,3 +108,34 @@ def test_smoke_training_of_each_variant_resumes_and_runs_as_its_controller(tmp_p
         assert ctl.e2e == e2e and ctl.cfg.mpc_period == 0.01
     with pytest.raises(ValueError, match="needs a policy"):
         make_controller(variant, 1, policy=str(tmp_path / "missing.pt"))
+
+
+def test_init_from_starts_a_fresh_run_from_another_runs_networks(tmp_path):
+    """--init-from: a fresh run (iterations from 0, its own curve) that starts from another run's actor,
+    estimator, observation normaliser and critic, so the normaliser's sample count goes on from the
+    source's; refused with one line for a checkpoint of another variant or joint interface, and beside
+    --resume. A resumed run keeps the checkpoint it started from."""
+    cfg = TrainConfig(env=EnvConfig(num_envs=2, seed=1, ranges=FLAT, variant="baseline-RL"),
+                      ppo=PPOConfig(num_steps_per_env=6, critic_warmup=0), iterations=1, workers=1,
+                      save_every=1, val_every=0)
+    src, fresh, tuned = (str(tmp_path / n) for n in ("src", "fresh", "tuned"))
+    train(cfg, src, progress=False)
+    train(cfg, fresh, progress=False)
+    src_ck = os.path.join(src, "checkpoint.pt")
+    train(cfg, tuned, progress=False, init_from=src_ck)
+    count = {n: torch.load(os.path.join(d, "checkpoint.pt"), weights_only=True)["actor_state_dict"]
+             ["obs_normalizer.count"].item() for n, d in (("src", src), ("fresh", fresh), ("tuned", tuned))}
+    assert count["fresh"] > 0 and count["tuned"] == count["src"] + count["fresh"]
+    ck = torch.load(os.path.join(tuned, "checkpoint.pt"), weights_only=True)
+    assert ck["iter"] == 0 and len(read_curve(os.path.join(tuned, "curve.csv"))) == 1
+    assert load_config(tuned)["init_from"] == src_ck
+    train(replace(cfg, iterations=2), tuned, resume=True, progress=False)
+    assert load_config(tuned)["init_from"] == src_ck
+    with pytest.raises(ValueError, match="fresh run"):
+        train(cfg, tuned, resume=True, progress=False, init_from=src_ck)
+    other = replace(cfg, env=replace(cfg.env, e2e=EndToEndConfig(kp=25.0)))
+    with pytest.raises(ValueError, match="joint interface"):
+        train(other, str(tmp_path / "x"), progress=False, init_from=src_ck)
+    phase = replace(cfg, env=replace(cfg.env, variant="phase"))
+    with pytest.raises(ValueError, match="do not fit variant phase"):
+        train(phase, str(tmp_path / "y"), progress=False, init_from=src_ck)

@@ -268,6 +268,9 @@ class Train:
     """With --resume: re-initialise the actor's output layer (near-zero residual) first."""
     freeze_hidden: bool = False
     """PPO updates only the actor's output layer and its noise."""
+    init_from: str | None = None
+    """Start a fresh run from this checkpoint's actor and critic (a run of the same variant, e.g. one
+    trained on easier ranges): fine-tuning; the iterations, optimizer and curriculum start afresh."""
     config: Annotated[TrainConfig, NoPrefix] = field(default_factory=TrainConfig)
     """The training configuration: the run, --env.* (the training env, its controller and ranges),
     --ppo.*, --curriculum.*."""

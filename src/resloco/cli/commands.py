@@ -178,7 +178,8 @@ def cmd_train(a) -> int:
     if not a.resume and a.phase_bias:
         cfg = replace(cfg, ppo=replace(cfg.ppo, phase_init_bias=a.phase_bias))
     res = train(cfg, a.out, resume=a.resume, progress=True, phase_std=a.phase_std if a.resume else None,
-                phase_shift=a.phase_bias if a.resume else 0.0, reset_head=a.reset_head, freeze_hidden=a.freeze_hidden)
+                phase_shift=a.phase_bias if a.resume else 0.0, reset_head=a.reset_head, freeze_hidden=a.freeze_hidden,
+                init_from=a.init_from)
     print(json.dumps(res, indent=1))
     return 0
 

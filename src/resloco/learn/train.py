@@ -102,7 +102,7 @@ def make_env(cfg: TrainConfig):
 
 def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = True,
           phase_std: float | None = None, phase_shift: float = 0.0, reset_head: bool = False,
-          freeze_hidden: bool = False) -> dict:
+          freeze_hidden: bool = False, init_from: str | None = None) -> dict:
     """``phase_std``: on ``resume``, set the loaded policy's phase-action noise to this (None keeps it).
     ``phase_shift``: on ``resume``, add this to the loaded policy's mean phase actions (its output bias),
     then train the critic alone for ``cfg.ppo.critic_warmup`` iterations, since its values were learned for
@@ -110,7 +110,10 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
     fresh run does (near-zero residual; the hidden layers, the observation normaliser, the action noise
     and the critic are kept), also followed by the critic-only iterations. ``freeze_hidden``: PPO updates
     only the actor's output layer and action noise (its hidden layers keep their weights; the critic
-    learns as usual)."""
+    learns as usual). ``init_from``: a fresh run starts from this checkpoint's actor (its estimator,
+    observation normaliser and action noise included) and critic, a run of the same variant, e.g. one
+    trained on easier ranges; the iteration count, the optimizer and the curriculum start afresh. A
+    resumed run keeps the ``init_from`` of its first start (its config.json)."""
     from rsl_rl.runners import OnPolicyRunner
 
     parts = check_variant(cfg.env.variant).actions.slices()
@@ -119,12 +122,17 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
     ckpt = os.path.join(out, "checkpoint.pt")
     if resume and not os.path.exists(ckpt):
         raise ValueError(f"--resume: no checkpoint at {ckpt}")
+    if resume and init_from is not None:
+        raise ValueError("--init-from starts a fresh run; --resume continues one from its own checkpoint")
+    if resume:
+        init_from = _previous_init(out)
+    init_ck = _init_checkpoint(init_from, cfg) if init_from is not None and not resume else None
     prev_gamma = _previous_gamma(out) if resume else None
     gamma_changed = prev_gamma is not None and prev_gamma != cfg.ppo.gamma
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     write_json(os.path.join(out, "config.json"), {"train": cfg, "git": git_revision(), "seed": cfg.seed,
-                                                  "freeze_hidden": freeze_hidden})
+                                                  "freeze_hidden": freeze_hidden, "init_from": init_from})
     if resume:  # fresh episodes after a restart rather than a replay of the first ones
         from dataclasses import replace
 
@@ -166,6 +174,13 @@ def train(cfg: TrainConfig, out: str, resume: bool = False, progress: bool = Tru
             small_last_layer(runner.alg.actor, cfg.ppo.last_layer_scale)
         if phase_shift:
             shift_phase_bias(runner.alg.actor, phase_shift, phase)
+    elif init_ck is not None:
+        try:
+            runner.alg.load(init_ck, {"actor": True, "critic": True}, True)
+        except RuntimeError as err:
+            first = str(err).strip().splitlines()[0]
+            raise ValueError(f"--init-from {init_from}: its networks do not fit variant {cfg.env.variant} "
+                             f"({first})") from None
     else:
         small_last_layer(runner.alg.actor, cfg.ppo.last_layer_scale)
         if cfg.ppo.phase_init_std is not None:
@@ -276,6 +291,25 @@ def _worker_timing(tm, wall_s: float) -> list[dict] | None:
     in the middle of a rollout (Ctrl-C, SIGTERM) gets the rollout's answer instead."""
     rows = tm if isinstance(tm, list) else [{**tm, "wall_s": wall_s}]
     return rows if all(isinstance(w, dict) and "step_s" in w for w in rows) else None
+
+
+def _init_checkpoint(path: str, cfg: TrainConfig) -> dict:
+    """The checkpoint a fresh run starts from (``train(init_from=)``), with a one-line error where it is
+    missing or was trained with another joint interface (its networks' fit is checked on loading)."""
+    ck = _load_run(path, "--init-from checkpoint")
+    e2e = (ck.get("infos") or {}).get("end_to_end")
+    if e2e is not None and e2e != asdict(cfg.env.e2e):
+        raise ValueError(f"--init-from {path}: trained with the joint interface {e2e}; this run has "
+                         f"{asdict(cfg.env.e2e)}")
+    return ck
+
+
+def _previous_init(out: str) -> str | None:
+    """The checkpoint the run in ``out`` started from (its config.json's ``init_from``), or None."""
+    try:
+        return load_config(out).get("init_from")
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 def _previous_gamma(out: str) -> float | None:
@@ -412,7 +446,8 @@ def _set_rng_state(st: dict) -> None:
                          st["numpy_has_gauss"], st["numpy_cached"]))
 
 
-def _load_run(path: str) -> dict:
-    """A training checkpoint (``checkpoint.pt`` of a run folder), loaded safely."""
-    return load_checkpoint(path, "--resume checkpoint", ("actor_state_dict", "critic_state_dict",
+def _load_run(path: str, what: str = "--resume checkpoint") -> dict:
+    """A training checkpoint (``checkpoint.pt`` of a run folder), loaded safely; ``what`` names it in
+    errors."""
+    return load_checkpoint(path, what, ("actor_state_dict", "critic_state_dict",
                                                           "optimizer_state_dict", "iter"), kind="pi_rf")
