@@ -95,7 +95,7 @@ def ood_experiment(out: str = "runs/ood", controllers=None, masses=OOD_MASSES, e
                         **{f"{c}|{m:g}|{k}": v for (c, m), tr in traces.items() for k, v in tr.items()})
     write_json(os.path.join(out, "ood.json"), {"cells": cells, "legs": OOD_LEGS, "episodes": episodes,
                                                "seed": OOD_SEED, "duration": duration, "trace_cmd": TRACE_CMD})
-    write_report(os.path.join(out, "ood.md"), _ood_md(cells, controllers, episodes), verbose)
+    write_report(os.path.join(out, "ood.md"), _ood_md(cells, controllers, episodes, duration), verbose)
     _plot(cells, controllers, os.path.join(out, "fig6.png"))
     _plot_traces(traces, controllers, masses, os.path.join(out, "fig6_traces.png"))
     return cells
@@ -124,10 +124,10 @@ def _fmt(v, spec: str) -> str:
     return "-" if v is None else format(v, spec)
 
 
-def _ood_md(cells: dict, controllers, episodes: int) -> str:
+def _ood_md(cells: dict, controllers, episodes: int, duration: float = 10.0) -> str:
     masses = list(cells)
     lines = [f"Out-of-distribution load (Fig. 6): the mass below on each of the right front and rear thighs, "
-             f"flat ground, {episodes} episodes of 10 s per cell (seed {OOD_SEED}), commands within ±1 m/s, "
+             f"flat ground, {episodes} episodes of {duration:g} s per cell (seed {OOD_SEED}), commands within ±1 m/s, "
              "±0.5 m/s, ±1 rad/s. Cells: RMS velocity error over the successful episodes, its change from 0 kg in "
              "brackets (success; strict success), then RMS roll / pitch (rad) over the successful episodes.", "",
              "| controller | " + " | ".join(f"{m} kg per leg" for m in masses) + " |",
