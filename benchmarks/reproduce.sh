@@ -19,6 +19,8 @@ resloco experiment rd-compare --against window --estimator ground-truth --out re
 # Table III with the shipped π_RF (trained on Table I) as res-all; --runs '' keeps the Table III-preset
 # runs of checkpoints/learning out until all of them are trained (then: every row, from those runs)
 resloco experiment ablation --controllers vanilla-mpc,res-dyn,resdyn-window,res-const,res-all --runs '' --out results/ablation
+# the shipped baseline-RL (Table I, after flat ground) on the same cells against the shipped π_RF
+resloco experiment ablation --controllers res-all,baseline-RL --runs '' --jobs 2 --out results/ablation_baselinerl_table1
 # Table III's learned rows, each paired against res-all of the same training seed, from the runs of
 # checkpoints/learning; then every row over both training seeds in one table (results/table3)
 resloco experiment ablation --controllers res-all,fpos-phase,phase --jobs 1 --out results/ablation_learned_seed0

@@ -80,7 +80,7 @@ def test_shipped_checkpoints_load_and_run_from_any_working_directory(tmp_path, m
 
     monkeypatch.chdir(tmp_path)
     ep = EpisodeConfig(cmd=(0.5, 0.0, 0.0), duration=1.5)
-    for ctl, rd in (("res-all", "analytic"), ("res-dyn", "learned")):
+    for ctl, rd in (("res-all", "analytic"), ("res-dyn", "learned"), ("baseline-RL", "analytic")):
         s = run_episodes([ep], controller=ctl, rd=rd)[0]
         assert s["summary"]["success"], (ctl, rd)
         assert s["trace"]["v_h"][-30:, 0].mean() > 0.2  # it walks
