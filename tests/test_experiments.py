@@ -112,6 +112,15 @@ def test_paired_comparison_counts_discordant_episodes():
     assert sign_test_p(2, 1) == 1.0
     assert sign_test_p(10, 0) == pytest.approx(2 / 1024)
     assert paired_comparisons({"a": ep([True])}) == {}
+    # the RMS error over the episodes both survived (episodes 0 and 3 here), the others left out
+    rms = {"a": [0.2, 9.0, 9.0, 0.4], "b": [0.3, 0.1, 0.1, 0.2]}
+    oks = ep([True, False, True, True])["episodes"]
+    res = {k: {"episodes": [dict(e, rms_vel_error=r) for e, r in zip(oks, rms[k])]} for k in ("a", "b")}
+    res["b"]["episodes"][2]["success"] = False
+    c = paired_comparisons(res)["b"]
+    assert c["both_success"] == 2 and c["lower_this_both"] == 1
+    assert c["rms_this_both"] == pytest.approx(0.25) and c["rms_first_both"] == pytest.approx(0.3)
+    assert paired_comparisons({"a": ep([False]), "b": ep([True])})["b"]["rms_this_both"] is None
 
 
 def test_push_sequence_variants_are_seeded_shuffles_of_the_scenario():
@@ -350,6 +359,16 @@ def test_ood_quick_mode_writes_its_table_and_figure(tmp_path):
     assert v.shape == (len(t), 2) and t[-1] == pytest.approx(3.0)  # the quick mode's 3 s
     assert np.abs(traces["vanilla-mpc|0|v"][-50:, 0] - 0.6).mean() < 0.3  # walks towards the command
     assert (out / "fig6_traces.png").stat().st_size > 0
+    assert res["paired_vs_res_all"] == {}  # no res-all to pair with
+    # with res-all: the paired table, from paired_against's figures
+    from resloco.experiments.evaluate import paired_against
+    from resloco.experiments.ood import _ood_md
+
+    cells = {m: {"vanilla-mpc": c["vanilla-mpc"], "res-all": c["vanilla-mpc"]} for m, c in res["cells"].items()}
+    paired = {m: paired_against(c, "res-all") for m, c in cells.items()}
+    md = _ood_md(cells, ["vanilla-mpc", "res-all"], 2, 3.0, paired)
+    assert "2 episodes of 3 s per cell" in md and "Paired against res-all" in md
+    assert md.count("0 / 0, p = 1.000 (0 / 0, 1.000)") == 3  # a controller against itself never differs
 
 
 def test_leg_payloads_load_the_right_legs_and_pull_the_robot_towards_them():

@@ -107,7 +107,10 @@ def paired_comparisons(result: dict) -> dict:
 
 
 def paired_against(result: dict, base_name: str) -> dict:
-    """:func:`paired_comparisons` against the variant ``base_name`` instead of the first."""
+    """:func:`paired_comparisons` against the variant ``base_name`` instead of the first; also, over the
+    episodes both survived (``both_success``), each one's mean RMS velocity error (``rms_this_both``,
+    ``rms_first_both``, None where there is none) and in how many of them this variant's is the lower
+    (``lower_this_both``)."""
     out = {}
     for name in (n for n in result if n != base_name):
         out[name] = {}
@@ -118,6 +121,13 @@ def paired_against(result: dict, base_name: str) -> dict:
             b = sum(y and not x for x, y in zip(ok, base))
             out[name].update({f"only_this{suffix}": a, f"only_first{suffix}": b,
                               f"p_sign_test{suffix}": sign_test_p(a, b)})
+        pairs = zip(result[name]["episodes"], result[base_name]["episodes"])
+        both = [(x.get("rms_vel_error"), y.get("rms_vel_error")) for x, y in pairs if x["success"] and y["success"]]
+        both = [(u, v) for u, v in both if u is not None and v is not None]
+        out[name].update({"both_success": len(both),
+                          "rms_this_both": float(np.mean([u for u, _ in both])) if both else None,
+                          "rms_first_both": float(np.mean([v for _, v in both])) if both else None,
+                          "lower_this_both": sum(u < v for u, v in both)})
     return out
 
 

@@ -23,7 +23,7 @@ from dataclasses import replace
 import numpy as np
 
 from resloco.experiments.episode import EpisodeConfig
-from resloco.experiments.evaluate import EVAL_CMD_RAMP, run_variants, variant_stats
+from resloco.experiments.evaluate import EVAL_CMD_RAMP, paired_against, run_variants, variant_stats
 from resloco.files import write_json, write_report
 from resloco.sim.randomize import RandomizationRanges, sample_batch
 from resloco.sim.world import WorldConfig
@@ -73,7 +73,7 @@ def ood_experiment(out: str = "runs/ood", controllers=None, masses=OOD_MASSES, e
     """Every controller at every leg mass: ood.json, ood.md (the table) and fig6.png."""
     controllers = list(controllers or default_controllers())
     os.makedirs(out, exist_ok=True)
-    cells = {}
+    cells, paired = {}, {}
     for mass in masses:
         eps = ood_set(mass, episodes, duration=duration)
         runs = run_variants(controllers, eps, policy=policy, jobs=jobs, ray=ray,
@@ -85,6 +85,8 @@ def ood_experiment(out: str = "runs/ood", controllers=None, masses=OOD_MASSES, e
             s["rms_roll_success_mean"], s["rms_pitch_success_mean"] = _posture(runs[c])
             stats[c] = s
         cells[f"{mass:g}"] = stats
+        if "res-all" in stats:
+            paired[f"{mass:g}"] = paired_against(stats, "res-all")
     traces = trace_runs(controllers, masses, policy, duration)
     for c in controllers:
         base = cells[f"{masses[0]:g}"][c]["rms_vel_error_success_mean"]
@@ -93,9 +95,10 @@ def ood_experiment(out: str = "runs/ood", controllers=None, masses=OOD_MASSES, e
             cells[f"{m:g}"][c]["rms_vel_error_change"] = None if e is None or base is None else e - base
     np.savez_compressed(os.path.join(out, "ood_traces.npz"),
                         **{f"{c}|{m:g}|{k}": v for (c, m), tr in traces.items() for k, v in tr.items()})
-    write_json(os.path.join(out, "ood.json"), {"cells": cells, "legs": OOD_LEGS, "episodes": episodes,
-                                               "seed": OOD_SEED, "duration": duration, "trace_cmd": TRACE_CMD})
-    write_report(os.path.join(out, "ood.md"), _ood_md(cells, controllers, episodes, duration), verbose)
+    write_json(os.path.join(out, "ood.json"), {"cells": cells, "paired_vs_res_all": paired, "legs": OOD_LEGS,
+                                               "episodes": episodes, "seed": OOD_SEED, "duration": duration,
+                                               "trace_cmd": TRACE_CMD})
+    write_report(os.path.join(out, "ood.md"), _ood_md(cells, controllers, episodes, duration, paired), verbose)
     _plot(cells, controllers, os.path.join(out, "fig6.png"))
     _plot_traces(traces, controllers, masses, os.path.join(out, "fig6_traces.png"))
     return cells
@@ -124,7 +127,7 @@ def _fmt(v, spec: str) -> str:
     return "-" if v is None else format(v, spec)
 
 
-def _ood_md(cells: dict, controllers, episodes: int, duration: float = 10.0) -> str:
+def _ood_md(cells: dict, controllers, episodes: int, duration: float = 10.0, paired: dict | None = None) -> str:
     masses = list(cells)
     lines = [f"Out-of-distribution load (Fig. 6): the mass below on each of the right front and rear thighs, "
              f"flat ground, {episodes} episodes of {duration:g} s per cell (seed {OOD_SEED}), commands within ±1 m/s, "
@@ -142,6 +145,23 @@ def _ood_md(cells: dict, controllers, episodes: int, duration: float = 10.0) -> 
                        f"{100 * s['success_rate_strict']:.0f} %), {_fmt(s['rms_roll_success_mean'], '.3f')} / "
                        f"{_fmt(s['rms_pitch_success_mean'], '.3f')}")
         lines.append(f"| {c} | " + " | ".join(row) + " |")
+    if paired:
+        lines += ["", "Paired against res-all on the same episodes: episodes only the controller survived / only "
+                  "res-all survived, two-sided sign test p (strict in brackets); then, over the episodes both "
+                  "survived, their number and the mean RMS velocity error of the controller / of res-all.", "",
+                  "| controller | " + " | ".join(f"{m} kg per leg" for m in masses) + " |",
+                  "| --- " * (1 + len(masses)) + "|"]
+        for c in controllers:
+            if c == "res-all":
+                continue
+            row = []
+            for m in masses:
+                p = paired[m][c]
+                row.append(f"{p['only_this']} / {p['only_first']}, p = {p['p_sign_test']:.3f} "
+                           f"({p['only_this_strict']} / {p['only_first_strict']}, {p['p_sign_test_strict']:.3f}); "
+                           f"{p['both_success']} both: {_fmt(p['rms_this_both'], '.3f')} / "
+                           f"{_fmt(p['rms_first_both'], '.3f')}")
+            lines.append(f"| {c} | " + " | ".join(row) + " |")
     return "\n".join(lines) + "\n"
 
 
