@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# baseline-RL, the end-to-end baseline, in two stages (docs/training.md, "Not walking yet"):
+# baseline-RL, the end-to-end baseline, in two stages (docs/training.md, "Walking: two stages"):
 #   1. FLAT: flat ground, no payload, pushes, CoM offset or curriculum, commands within +-1, with legged_gym's
 #      reward and PPO practice; this is where it learns to walk (results/baseline_rl_flat_probe);
 #   2. OUT: from stage 1's actor and critic (--init-from), the same practice on PRESET's ranges (table1: the

@@ -449,5 +449,5 @@ def _set_rng_state(st: dict) -> None:
 def _load_run(path: str, what: str = "--resume checkpoint") -> dict:
     """A training checkpoint (``checkpoint.pt`` of a run folder), loaded safely; ``what`` names it in
     errors."""
-    return load_checkpoint(path, what, ("actor_state_dict", "critic_state_dict",
-                                                          "optimizer_state_dict", "iter"), kind="pi_rf")
+    return load_checkpoint(path, what, ("actor_state_dict", "critic_state_dict", "optimizer_state_dict", "iter"),
+                           kind="pi_rf")
