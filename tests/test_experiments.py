@@ -478,6 +478,41 @@ def test_a_seed_still_in_training_is_left_out_while_its_variant_has_a_finished_o
     assert "`fpos-phase/seed1` (30/100 iterations)" in md
 
 
+def test_a_run_started_from_another_runs_checkpoint_is_read_after_it(tmp_path):
+    """baseline-RL's layout: seed0 started (--init-from) from a flat-ground run of 50 iterations. Its curve
+    begins with that run's tracking reward and counts its steps; the level and the validation are seed0's
+    own (the first stage's level of 1 does not count as reaching the curriculum's end)."""
+    import json
+
+    from resloco.experiments.learning import learning_experiment, run_stages
+    from resloco.learn.curves import write_curve
+
+    flat, run = tmp_path / "runs" / "baseline-RL" / "flat" / "seed0", tmp_path / "runs" / "baseline-RL" / "seed0"
+    flat.mkdir(parents=True)
+    run.mkdir(parents=True)
+    write_curve(str(flat / "curve.csv"), [{"iteration": i, "policy_steps": (i + 1) * 1000, "tracking_reward": 0.4,
+                                           "level": 1.0} for i in range(50)])
+    write_curve(str(run / "curve.csv"), [{"iteration": i, "policy_steps": (i + 1) * 1000, "tracking_reward": 1.0,
+                                          "level": min(1.0, 0.2 + 0.01 * i), "val_success": 0.9 if i == 49 else ""}
+                                         for i in range(100)])
+    (run / "config.json").write_text(json.dumps({"train": {"iterations": 100},
+                                                 "init_from": str(flat / "checkpoint.pt")}))
+    assert run_stages(str(run)) == [str(flat), str(run)]
+    res = learning_experiment(str(tmp_path / "out"), root=str(tmp_path / "runs"), verbose=False)
+    assert list(res) == ["baseline-RL"]  # the flat folder is a stage, not a seed
+    r = res["baseline-RL"]
+    assert r["steps"][0] == 1000 and r["steps"][-1] == 150_000 and r["final"] == pytest.approx(1.0)
+    assert r["mean"][0] == pytest.approx(0.4)
+    assert r["earlier_stages"] == [{"stages": [str(flat)], "steps": 50_000.0}]
+    assert r["steps_to_level_1"] == [50_000.0 + 81_000.0]
+    first = [s for s, lv in zip(r["steps"], r["level_mean"]) if lv is not None][0]
+    assert 51_000 <= first < 52_000
+    assert r["validation"]["steps"] == [100_000.0]
+    assert "start from `" in (tmp_path / "out" / "learning.md").read_text()
+    # strict JSON: no NaN where the level is missing
+    json.loads((tmp_path / "out" / "learning.json").read_text(), parse_constant=lambda c: pytest.fail(c))
+
+
 def test_learning_quick_mode_trains_and_writes_its_table(tmp_path):
     from resloco.cli import main
 

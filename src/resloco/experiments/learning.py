@@ -18,7 +18,10 @@ the range. The table gives the final values and the steps to 90 % of each (the f
 mean reaches it).
 
 Runs are found as ``ROOT/VARIANT/seedK`` (``resloco train --preset table3 --env.variant VARIANT --seed K
---out ROOT/VARIANT/seedK``); ``--quick`` trains two variants for three tiny iterations, two seeds each,
+--out ROOT/VARIANT/seedK``). A run that started from another run's checkpoint (``resloco train --init-from``,
+as baseline-RL's second stage does from its flat-ground first stage) is read with the runs before it: its
+curve begins with theirs, its steps count theirs too, and its curriculum level and validation come from
+itself alone. ``--quick`` trains two variants for three tiny iterations, two seeds each,
 into the output folder and runs the same analysis (a check that the protocol runs, not a result).
 """
 
@@ -30,7 +33,7 @@ import os
 import numpy as np
 
 from resloco.files import write_json, write_report
-from resloco.learn.curves import read_curve
+from resloco.learn.curves import load_config, read_curve
 
 LEARNING_VARIANTS = ("res-all", "fpos-phase", "phase", "fpos-phase-dynRL", "jpos-dynRL", "baseline-RL")
 SMOOTH = 10
@@ -73,6 +76,42 @@ def find_runs(root: str, variants=LEARNING_VARIANTS, in_training: dict | None = 
     return out
 
 
+def run_stages(run: str) -> list[str]:
+    """The run folders of one training, earliest first and ending with ``run``: while a run's config.json
+    names an ``init_from`` checkpoint (``resloco train --init-from``) whose folder holds a curve, that
+    folder is the stage before it. A path in config.json is taken as given (relative ones to the working
+    directory, as ``resloco train`` was given them)."""
+    chain = [run]
+    while os.path.exists(os.path.join(chain[0], "config.json")):
+        init = load_config(chain[0]).get("init_from")
+        prev = os.path.dirname(init) if init else None
+        if not prev or not os.path.exists(os.path.join(prev, "curve.csv")) or prev in chain:
+            break
+        chain.insert(0, prev)
+    return chain
+
+
+def stage_rows(run: str) -> tuple[list[dict], float]:
+    """The curve rows of ``run`` after those of the stages before it (:func:`run_stages`), every row's
+    ``policy_steps`` counted from the first stage's start, and the steps of the earlier stages. Of the
+    earlier stages' rows only the steps and the tracking reward (smoothed within each stage) are kept, so
+    the curriculum level and the validation are the run's own."""
+    rows, offset = [], 0.0
+    stages = run_stages(run)
+    for k, stage in enumerate(stages):
+        own = read_curve(os.path.join(stage, "curve.csv"))
+        x, y = _column(own, "tracking_reward")
+        reward = dict(zip(x, smooth(y))) if len(y) else {}
+        for r in own:
+            steps = float(r["policy_steps"])
+            row = dict(r) if k == len(stages) - 1 else {}
+            row.update(policy_steps=offset + steps, tracking_reward_smooth=reward.get(steps, ""))
+            rows.append(row)
+        if k < len(stages) - 1:
+            offset += max((float(r["policy_steps"]) for r in own), default=0.0)
+    return rows, offset
+
+
 def _column(rows: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:
     """(steps, values) of the rows where ``key`` has a value."""
     xs, ys = [], []
@@ -110,13 +149,14 @@ def variant_curves(runs: list[str], points: int = 200) -> dict:
     level (mean and range), the steps at which each seed's level first reached 1, and the deterministic
     validation (success and RMS velocity error, mean and range over the seeds at the validation steps
     they share); the final values and the steps to 90 % of them."""
-    curves, levels, vs, ve, reach = [], [], [], [], []
+    curves, levels, vs, ve, reach, earlier = [], [], [], [], [], []
     for run in runs:
-        rows = read_curve(os.path.join(run, "curve.csv"))
-        x, y = _column(rows, "tracking_reward")
-        if len(x) == 0:
+        rows, offset = stage_rows(run)
+        earlier.append({"stages": run_stages(run)[:-1], "steps": offset})
+        if not len(_column(rows, "tracking_reward")[0]):
             raise ValueError(f"{run}/curve.csv has no tracking_reward column; train it with this version")
-        curves.append((x, smooth(y)))
+        curves.append(_column(rows, "tracking_reward_smooth"))
+        x = np.array([float(r["policy_steps"]) for r in rows if "iteration" in r])
         lx, ly = _column(rows, "level")
         levels.append((lx, ly) if len(lx) else (x, np.ones_like(x)))
         full = np.flatnonzero(levels[-1][1] >= 1.0)
@@ -126,13 +166,16 @@ def variant_curves(runs: list[str], points: int = 200) -> dict:
     end = min(x[-1] for x, _ in curves)
     start = max(x[0] for x, _ in curves)
     grid = np.linspace(start, end, points) if end > start else np.array([end])
-    ys, ls = _on_grid(curves, grid), _on_grid(levels, grid)
+    ys = _on_grid(curves, grid)
+    # the level on the grid where each seed has one (not over the earlier stages, which have none)
+    ls = np.array([np.where(grid >= lx[0], np.interp(grid, lx, ly), np.nan) for lx, ly in levels])
+    level_mean = [None if np.isnan(v) else float(v) for v in ls.mean(axis=0)]
     mean = ys.mean(axis=0)
     out = {"steps": grid.tolist(), "mean": mean.tolist(), "low": ys.min(axis=0).tolist(),
            "high": ys.max(axis=0).tolist(), "seeds": len(runs), "final": float(mean[-1]),
            "final_low": float(ys[:, -1].min()), "final_high": float(ys[:, -1].max()),
-           "steps_to_90": steps_to_fraction(grid, mean), "level_mean": ls.mean(axis=0).tolist(),
-           "steps_to_level_1": reach, "runs": list(runs),
+           "steps_to_90": steps_to_fraction(grid, mean), "level_mean": level_mean,
+           "steps_to_level_1": reach, "runs": list(runs), "earlier_stages": earlier,
            "val_success_end": [float(y[-1]) if len(y) else None for _, y in vs]}
     finite = [v for v in out["val_success_end"] if v is not None]
     out["val_success_end_mean"] = float(np.mean(finite)) if finite else None
@@ -220,6 +263,12 @@ def _learning_md(res: dict, root: str, in_training: dict | None = None) -> str:
         lines.append(f"| {v} | {r['seeds']} | {_fmt_steps(r['steps'][-1])} | {vcell} | {v90} | {rms} | "
                      f"{r['final']:.3f} ({r['final_low']:.3f}-{r['final_high']:.3f}) | "
                      f"{_fmt_steps(r['steps_to_90'])} | {lvl} |")
+    for v, r in res.items():
+        stages = {(tuple(e["stages"]), e["steps"]) for e in r["earlier_stages"] if e["stages"]}
+        for names, steps in sorted(stages):
+            lines += ["", f"{v}'s runs start from {', '.join(f'`{n}`' for n in names)} ({_fmt_steps(steps)}): "
+                      "their steps count it and their tracking reward begins with its (the dotted line in the "
+                      "figure); their curriculum level and validation are their own."]
     if in_training:
         runs = ", ".join(f"`{os.path.relpath(r, root)}` ({d}/{b} iterations)"
                          for r, (d, b) in sorted(in_training.items()))
@@ -240,7 +289,12 @@ def _plot(res: dict, path: str) -> None:
         (line,) = a_rew.plot(x, r["mean"], label=f"{v} ({r['seeds']} seed{'' if r['seeds'] == 1 else 's'})")
         c = line.get_color()
         a_rew.fill_between(x, r["low"], r["high"], color=c, alpha=0.2, lw=0)
-        a_lvl.plot(x, r["level_mean"], color=c)
+        a_lvl.plot(x, np.array(r["level_mean"], dtype=float), color=c)
+        for start in sorted({e["steps"] for e in r["earlier_stages"] if e["stages"]}):
+            for a in axs.flat:  # where the run proper starts after its earlier stages
+                a.axvline(start / 1e6, color=c, ls=":", lw=1)
+            a_rew.annotate(f"{v}: earlier stage | own run", (start / 1e6, 0.98), xycoords=("data", "axes fraction"),
+                           ha="center", va="top", fontsize=7, color=c, backgroundcolor="white")
         val = r.get("validation")
         if val:
             vx = np.array(val["steps"]) / 1e6
