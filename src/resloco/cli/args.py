@@ -63,9 +63,9 @@ class Run:
 
     controller: str = "vanilla-mpc"
     """vanilla-mpc | res-dyn | res-all | res-const | resdyn-window | a learned baseline (fpos-phase, phase,
-    fpos-phase-dynRL, jpos-dynRL) with its checkpoint shipped."""
+    fpos-phase-dynRL, jpos-dynRL, baseline-RL) with its checkpoint shipped."""
     policy: str | None = None
-    """π_RF checkpoint of res-all or a learned baseline (default: the shipped one)."""
+    """Policy checkpoint of res-all (π_RF) or a learned baseline (default: the shipped one)."""
     rd: Literal["analytic", "learned"] = "analytic"
     """Residual dynamics: analytic, or learned (π_RD)."""
     rd_checkpoint: str | None = None
