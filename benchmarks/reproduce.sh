@@ -33,6 +33,9 @@ resloco experiment ablation --controllers res-all,phase --run-seed 1 --jobs 2 --
 resloco experiment ablation --controllers res-all,fpos-phase-dynRL --run-seed 1 --jobs 2 --out results/ablation_dynrl_seed1
 resloco experiment ablation --controllers res-all,jpos-dynRL --run-seed 1 --jobs 2 --out results/ablation_jposdynrl_seed1
 resloco experiment ablation --merge "$TABLE3_RUNS" --out results/table3
+# which Table III condition res-all and baseline-RL (seed 0) fail on, one changed at a time
+mkdir -p results/table3_factors
+python benchmarks/table3_factors.py --episodes 40 --jobs 2 > results/table3_factors/table3_factors.md
 resloco experiment weights --controllers vanilla-mpc,res-all --out results/weights
 resloco experiment ood --out results/ood
 # Fig. 7 from the learned variants' training runs, once they exist (checkpoints/README.md)
