@@ -91,9 +91,10 @@ def run_stages(run: str) -> list[str]:
     return chain
 
 
-def stage_rows(run: str) -> tuple[list[dict], float]:
+def stage_rows(run: str) -> tuple[list[dict], float, list[str]]:
     """The curve rows of ``run`` after those of the stages before it (:func:`run_stages`), every row's
-    ``policy_steps`` counted from the first stage's start, and the steps of the earlier stages. Of the
+    ``policy_steps`` counted from the first stage's start; the steps of the earlier stages; and their
+    folders. Of the
     earlier stages' rows only the steps and the tracking reward (smoothed within each stage) are kept, so
     the curriculum level and the validation are the run's own."""
     rows, offset = [], 0.0
@@ -109,7 +110,7 @@ def stage_rows(run: str) -> tuple[list[dict], float]:
             rows.append(row)
         if k < len(stages) - 1:
             offset += max((float(r["policy_steps"]) for r in own), default=0.0)
-    return rows, offset
+    return rows, offset, stages[:-1]
 
 
 def _column(rows: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:
@@ -151,8 +152,8 @@ def variant_curves(runs: list[str], points: int = 200) -> dict:
     they share); the final values and the steps to 90 % of them."""
     curves, levels, vs, ve, reach, earlier = [], [], [], [], [], []
     for run in runs:
-        rows, offset = stage_rows(run)
-        earlier.append({"stages": run_stages(run)[:-1], "steps": offset})
+        rows, offset, stages = stage_rows(run)
+        earlier.append({"stages": stages, "steps": offset})
         if not len(_column(rows, "tracking_reward")[0]):
             raise ValueError(f"{run}/curve.csv has no tracking_reward column; train it with this version")
         curves.append(_column(rows, "tracking_reward_smooth"))
