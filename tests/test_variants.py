@@ -12,7 +12,13 @@ import torch
 
 from resloco.control.end_to_end import EndToEndConfig
 from resloco.control.state import RobotState
-from resloco.controllers import check_controller, make_controller
+from resloco.controllers import (
+    LEARNED_BASELINES,
+    available_controllers,
+    check_controller,
+    default_policy,
+    make_controller,
+)
 from resloco.learn.curves import load_config, read_curve
 from resloco.learn.env import EnvConfig, ResidualFootstepEnv
 from resloco.learn.train import PPOConfig, TrainConfig, train
@@ -108,6 +114,22 @@ def test_smoke_training_of_each_variant_resumes_and_runs_as_its_controller(tmp_p
         assert ctl.e2e == e2e and ctl.cfg.mpc_period == 0.01
     with pytest.raises(ValueError, match="needs a policy"):
         make_controller(variant, 1, policy=str(tmp_path / "missing.pt"))
+
+
+def test_every_learned_baseline_runs_without_policy_from_its_shipped_checkpoint(tmp_path):
+    """Without --policy a learned baseline loads its shipped checkpoint: baseline-RL its Table I run in
+    ``checkpoints/baseline_RL``, the residual ones their Table III-preset run of seed 0; each is then
+    among the available controllers, and the loaded policy is that file's (its actor's output size)."""
+    assert set(LEARNED_BASELINES) <= set(available_controllers())
+    assert default_policy("baseline-RL").endswith(os.path.join("checkpoints", "baseline_RL", "checkpoint.pt"))
+    for name in ("fpos-phase", "phase", "fpos-phase-dynRL", "jpos-dynRL"):
+        path = default_policy(name)
+        assert path.endswith(os.path.join("checkpoints", "learning", name, "seed0", "checkpoint.pt"))
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+        assert ck["actor_state_dict"]["mlp.4.weight"].shape[0] == SIZES[name]
+        ctl = make_controller(name, 2)
+        assert ctl.action_space.size == SIZES[name] and ctl.footstep_policy is not None
+        assert (ctl.rd is not None) == name.endswith("dynRL")
 
 
 def test_init_from_starts_a_fresh_run_from_another_runs_networks(tmp_path):

@@ -44,12 +44,18 @@ residual beside it."""
 
 LEARNED_BASELINES = tuple(n for n in VARIANTS if n != "res-all")
 """The paper's learned baselines (:mod:`resloco.residual.variants`): controllers that need a policy
-trained with ``resloco train --env.variant NAME`` (``--policy``, or the shipped ``checkpoints/NAME``)."""
+trained with ``resloco train --env.variant NAME`` (``--policy``, or the shipped one:
+:func:`default_policy`)."""
 
 
 def default_policy(name: str) -> str:
-    """The shipped policy checkpoint of a learned variant."""
-    return DEFAULT_POLICY if name == "res-all" else shipped(f"checkpoints/{name.replace('-', '_')}/checkpoint.pt")
+    """The shipped policy checkpoint of a learned variant: res-all's π_RF, ``checkpoints/NAME/`` (with
+    ``_`` for ``-``; baseline-RL's, trained on Table I) where it exists, else the last iteration of the
+    variant's Table III-preset run of seed 0, ``checkpoints/learning/NAME/seed0/checkpoint.pt``."""
+    if name == "res-all":
+        return DEFAULT_POLICY
+    own = shipped(f"checkpoints/{name.replace('-', '_')}/checkpoint.pt")
+    return own if Path(own).exists() else shipped(f"checkpoints/learning/{name}/seed0/checkpoint.pt")
 
 
 def available_controllers() -> tuple[str, ...]:

@@ -63,7 +63,8 @@ class Run:
 
     controller: str = "vanilla-mpc"
     """vanilla-mpc | res-dyn | res-all | res-const | resdyn-window | a learned baseline (fpos-phase, phase,
-    fpos-phase-dynRL, jpos-dynRL, baseline-RL) with --policy, or with its shipped checkpoint (baseline-RL's)."""
+    fpos-phase-dynRL, jpos-dynRL, baseline-RL) with --policy, or with its shipped checkpoint (baseline-RL's
+    Table I run; the others' Table III-preset run of seed 0)."""
     policy: str | None = None
     """Policy checkpoint of res-all (π_RF) or a learned baseline (default: the shipped one)."""
     rd: Literal["analytic", "learned"] = "analytic"
