@@ -8,6 +8,7 @@ ROB=vanilla-mpc,res-dyn,res-const,res-all,res-dyn:learned,res-dyn:learned:kf,res
 TABLE3_RUNS=results/ablation,results/ablation_learned_seed0,results/ablation_dynrl_seed0,results/ablation_jposdynrl_seed0
 TABLE3_RUNS=$TABLE3_RUNS,results/ablation_baselinerl_seed0,results/ablation_resall_seed1,results/ablation_fposphase_seed1
 TABLE3_RUNS=$TABLE3_RUNS,results/ablation_phase_seed1,results/ablation_dynrl_seed1,results/ablation_jposdynrl_seed1
+TABLE3_RUNS=$TABLE3_RUNS,results/ablation_baselinerl_seed1
 resloco experiment nominal --out results/nominal
 python benchmarks/kf_bias.py > results/kf_bias.md
 python benchmarks/kf_bias.py --no-rolling > results/kf_bias_no_rolling.md
@@ -16,8 +17,8 @@ resloco experiment robustness --controllers $ROB --payload 3 --push-sweep "" --o
 resloco experiment rd-compare --estimator ground-truth --out results/rd_compare_gt
 resloco experiment rd-compare --estimator kf --out results/rd_compare
 resloco experiment rd-compare --against window --estimator ground-truth --out results/rd_compare_window
-# Table III with the shipped π_RF (trained on Table I) as res-all; --runs '' keeps the Table III-preset
-# runs of checkpoints/learning out until all of them are trained (then: every row, from those runs)
+# Table III with the shipped π_RF (trained on Table I) as res-all; --runs '' runs the shipped checkpoints
+# instead of the Table III-preset runs of checkpoints/learning
 resloco experiment ablation --controllers vanilla-mpc,res-dyn,resdyn-window,res-const,res-all --runs '' --out results/ablation
 # the shipped baseline-RL (Table I, after flat ground) on the same cells against the shipped π_RF
 resloco experiment ablation --controllers res-all,baseline-RL --runs '' --jobs 2 --out results/ablation_baselinerl_table1
@@ -32,6 +33,7 @@ resloco experiment ablation --controllers res-all,fpos-phase --run-seed 1 --jobs
 resloco experiment ablation --controllers res-all,phase --run-seed 1 --jobs 2 --out results/ablation_phase_seed1
 resloco experiment ablation --controllers res-all,fpos-phase-dynRL --run-seed 1 --jobs 2 --out results/ablation_dynrl_seed1
 resloco experiment ablation --controllers res-all,jpos-dynRL --run-seed 1 --jobs 2 --out results/ablation_jposdynrl_seed1
+resloco experiment ablation --controllers res-all,baseline-RL --run-seed 1 --jobs 2 --out results/ablation_baselinerl_seed1
 resloco experiment ablation --merge "$TABLE3_RUNS" --out results/table3
 # which Table III condition res-all and baseline-RL (seed 0) fail on, one changed at a time
 mkdir -p results/table3_factors

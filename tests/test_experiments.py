@@ -508,7 +508,7 @@ def test_a_run_started_from_another_runs_checkpoint_is_read_after_it(tmp_path):
     first = [s for s, lv in zip(r["steps"], r["level_mean"]) if lv is not None][0]
     assert 51_000 <= first < 52_000
     assert r["validation"]["steps"] == [100_000.0]
-    assert "start from `" in (tmp_path / "out" / "learning.md").read_text()
+    assert f"start from an earlier run (`{flat}`; 0.05 M)" in (tmp_path / "out" / "learning.md").read_text()
     # strict JSON: no NaN where the level is missing
     json.loads((tmp_path / "out" / "learning.json").read_text(), parse_constant=lambda c: pytest.fail(c))
 

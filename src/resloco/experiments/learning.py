@@ -265,11 +265,12 @@ def _learning_md(res: dict, root: str, in_training: dict | None = None) -> str:
                      f"{r['final']:.3f} ({r['final_low']:.3f}-{r['final_high']:.3f}) | "
                      f"{_fmt_steps(r['steps_to_90'])} | {lvl} |")
     for v, r in res.items():
-        stages = {(tuple(e["stages"]), e["steps"]) for e in r["earlier_stages"] if e["stages"]}
-        for names, steps in sorted(stages):
-            lines += ["", f"{v}'s runs start from {', '.join(f'`{n}`' for n in names)} ({_fmt_steps(steps)}): "
-                      "their steps count it and their tracking reward begins with its (the dotted line in the "
-                      "figure); their curriculum level and validation are their own."]
+        for steps in sorted({e["steps"] for e in r["earlier_stages"] if e["stages"]}):
+            names = [n for e in r["earlier_stages"] if e["stages"] and e["steps"] == steps for n in e["stages"]]
+            lines += ["", f"{v}'s runs each start from an earlier run ({', '.join(f'`{n}`' for n in names)}; "
+                      f"{_fmt_steps(steps)}): a run's steps count its earlier run's and its tracking reward "
+                      "begins with that run's (the dotted line in the figure); its curriculum level and "
+                      "validation are its own."]
     if in_training:
         runs = ", ".join(f"`{os.path.relpath(r, root)}` ({d}/{b} iterations)"
                          for r, (d, b) in sorted(in_training.items()))
