@@ -19,8 +19,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from resloco.experiments.ablation import ablation_set, table3_policies
-from resloco.experiments.evaluate import run_variants, sign_test_p
+from resloco.experiments.ablation import ablation_set, cell_text, table3_policies
+from resloco.experiments.evaluate import paired_against, run_variants, variant_stats
 
 
 def _world(eps, **kw):
@@ -43,13 +43,6 @@ def factor_sets(n: int) -> dict[str, list]:
     }
 
 
-def _cell(r: list[dict]) -> str:
-    ok = np.array([x["success"] for x in r])
-    strict = np.mean([x["success_strict"] for x in r])
-    rms = f"{np.mean([x['rms_vel_error'] for x in r if x['success']]):.3f}" if ok.any() else "-"
-    return f"{rms} ({100 * ok.mean():.0f} %; strict {100 * strict:.0f} %)"
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--controllers", default="res-all,baseline-RL")
@@ -60,8 +53,9 @@ def main() -> None:
     policies = table3_policies()
     rows = {}
     for name, eps in factor_sets(a.episodes).items():
-        rows[name] = run_variants(controllers, eps, policies=policies, jobs=a.jobs,
-                                  batch=max(1, -(-a.episodes // a.jobs)))
+        done = run_variants(controllers, eps, policies=policies, jobs=a.jobs, batch=max(1, -(-a.episodes // a.jobs)))
+        vx = np.array([abs(e.cmd[0]) for e in eps])
+        rows[name] = {c: variant_stats(done[c], vx) for c in controllers}
     paired = [c for c in controllers if c != "res-all"] if "res-all" in controllers else []
     print(f"Table III's 1.75M cell, one condition changed per row; {a.episodes} episodes (seed 3000). "
           "RMS velocity error over the successful episodes (success; strict success)"
@@ -70,13 +64,11 @@ def main() -> None:
     head = controllers + [f"{c} vs res-all" for c in paired]
     print("| condition | " + " | ".join(head) + " |")
     print("| --- " * (len(head) + 1) + "|")
-    for name, done in rows.items():
-        cells = [_cell(done[c]) for c in controllers]
-        for c in paired:
-            mine = np.array([x["success"] for x in done[c]])
-            ref = np.array([x["success"] for x in done["res-all"]])
-            k, m = int((mine & ~ref).sum()), int((ref & ~mine).sum())
-            cells.append(f"{k} / {m}, p = {sign_test_p(k, m):.3f}")
+    for name, stats in rows.items():
+        pairs = paired_against(stats, "res-all") if paired else {}
+        cells = [cell_text(stats[c]) for c in controllers]
+        cells += [f"{pairs[c]['only_this']} / {pairs[c]['only_first']}, p = {pairs[c]['p_sign_test']:.3f}"
+                  for c in paired]
         print(f"| {name} | " + " | ".join(cells) + " |")
     print()
     print("Policies: " + ", ".join(f"{c} `{policies.get(c, 'shipped')}`" for c in controllers) + ".")

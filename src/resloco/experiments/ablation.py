@@ -137,7 +137,9 @@ def table3_controllers(policies: dict[str, str]) -> list[str]:
     return [c for c in TABLE_III_ROWS if c in have]
 
 
-def _cell(r: dict) -> str:
+def cell_text(r: dict) -> str:
+    """A Table III cell from :func:`~resloco.experiments.evaluate.variant_stats`: "RMS over the successful
+    episodes (success; strict success)"."""
     ok = r["success_rate"]
     e = r.get("rms_vel_error_success_mean")
     return f"{'-' if e is None else f'{e:.3f}'} ({100 * ok:.0f} %; strict {100 * r['success_rate_strict']:.0f} %)"
@@ -210,7 +212,7 @@ def _ablation_md(result: dict, controllers, episodes: int, ts: dict, used: dict 
              + " | paper: " + " / ".join(f"{k}M" for k in cells) + " |", "| --- " * (2 + len(cells)) + "|"]
     for c in controllers:
         paper = " / ".join(PAPER_TABLE_III.get(c, ("-",) * 3))
-        lines.append(f"| {c} | " + " | ".join(_cell(result[k]["stats"][c]) for k in cells) + f" | {paper} |")
+        lines.append(f"| {c} | " + " | ".join(cell_text(result[k]["stats"][c]) for k in cells) + f" | {paper} |")
     if any(result[k]["paired_vs_res_all"] for k in cells):
         lines += ["", "Paired against res-all on the same episodes: episodes only the controller survived / only "
                   "res-all survived, two-sided sign test p (strict in brackets).", "",

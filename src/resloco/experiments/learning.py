@@ -94,9 +94,8 @@ def run_stages(run: str) -> list[str]:
 def stage_rows(run: str) -> tuple[list[dict], float, list[str]]:
     """The curve rows of ``run`` after those of the stages before it (:func:`run_stages`), every row's
     ``policy_steps`` counted from the first stage's start; the steps of the earlier stages; and their
-    folders. Of the
-    earlier stages' rows only the steps and the tracking reward (smoothed within each stage) are kept, so
-    the curriculum level and the validation are the run's own."""
+    folders. Of the earlier stages' rows only the steps and the tracking reward (smoothed within each
+    stage) are kept, so the curriculum level and the validation are the run's own."""
     rows, offset = [], 0.0
     stages = run_stages(run)
     for k, stage in enumerate(stages):
@@ -234,6 +233,15 @@ def _quick_trainings(root: str, variants) -> None:
             train(cfg, os.path.join(root, v, f"seed{seed}"), progress=False)
 
 
+def _stage_starts(r: dict) -> dict[float, list[str]]:
+    """Where a variant's runs start after their earlier stages (steps), with those stages' folders."""
+    out: dict[float, list[str]] = {}
+    for e in r["earlier_stages"]:
+        if e["stages"]:
+            out.setdefault(e["steps"], []).extend(e["stages"])
+    return dict(sorted(out.items()))
+
+
 def _fmt_steps(s: float | None) -> str:
     return "-" if s is None else f"{s / 1e6:.2f} M"
 
@@ -265,8 +273,7 @@ def _learning_md(res: dict, root: str, in_training: dict | None = None) -> str:
                      f"{r['final']:.3f} ({r['final_low']:.3f}-{r['final_high']:.3f}) | "
                      f"{_fmt_steps(r['steps_to_90'])} | {lvl} |")
     for v, r in res.items():
-        for steps in sorted({e["steps"] for e in r["earlier_stages"] if e["stages"]}):
-            names = [n for e in r["earlier_stages"] if e["stages"] and e["steps"] == steps for n in e["stages"]]
+        for steps, names in _stage_starts(r).items():
             lines += ["", f"{v}'s runs each start from an earlier run ({', '.join(f'`{n}`' for n in names)}; "
                       f"{_fmt_steps(steps)}): a run's steps count its earlier run's and its tracking reward "
                       "begins with that run's (the dotted line in the figure); its curriculum level and "
@@ -292,7 +299,7 @@ def _plot(res: dict, path: str) -> None:
         c = line.get_color()
         a_rew.fill_between(x, r["low"], r["high"], color=c, alpha=0.2, lw=0)
         a_lvl.plot(x, np.array(r["level_mean"], dtype=float), color=c)
-        for start in sorted({e["steps"] for e in r["earlier_stages"] if e["stages"]}):
+        for start in _stage_starts(r):
             for a in axs.flat:  # where the run proper starts after its earlier stages
                 a.axvline(start / 1e6, color=c, ls=":", lw=1)
             a_rew.annotate(f"{v}: earlier stage | own run", (start / 1e6, 0.98), xycoords=("data", "axes fraction"),
